@@ -1,0 +1,5 @@
+"""The affordance-memory warehouse: Parquet shards, DuckDB views, retrieval."""
+
+from abc_memory.store.store import AppendResult, Hit, MemoryStore, StoreConfig, StoreInfo
+
+__all__ = ["AppendResult", "Hit", "MemoryStore", "StoreConfig", "StoreInfo"]

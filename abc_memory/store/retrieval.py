@@ -1,0 +1,177 @@
+"""Top-k retrieval over the store: DuckDB filters, numpy scores.
+
+The committed embeddings are loaded once into a contiguous float32 matrix (with
+DuckDB, casting the variable lists it returns back to ``FLOAT[D]``), next to an
+Arrow table of the light record columns. A filter (one category, excluded
+sources) is evaluated by DuckDB over that Arrow table and its row set memoised,
+so the per-query cost is one matrix-vector product and a partial sort: the same
+work as numpy brute force on an in-memory array (see benchmarks/retrieval.py).
+The index notices new commits by the change of ``meta/info.json``, which every
+commit rewrites last.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from abc_memory.errors import StoreError
+
+_INTERNAL = ("_file", "_row", "_ord")
+
+
+def _sql_list(paths) -> str:
+    return "[" + ", ".join("'" + str(p).replace("'", "''") + "'" for p in paths) + "]"
+
+
+def topk_rows(scores: np.ndarray, k: int) -> np.ndarray:
+    """Indices of the k largest entries of each row of ``scores``, best first."""
+    n = scores.shape[1]
+    k = min(k, n)
+    if k == 0:
+        return np.zeros((scores.shape[0], 0), dtype=np.int64)
+    if k < n:
+        part = np.argpartition(-scores, k - 1, axis=1)[:, :k]
+    else:
+        part = np.broadcast_to(np.arange(n), scores.shape).copy()
+    order = np.argsort(-np.take_along_axis(scores, part, axis=1), axis=1, kind="stable")
+    return np.take_along_axis(part, order, axis=1)
+
+
+class VectorIndex:
+    """In-memory embedding matrix + record metadata of a store, refreshed on new commits."""
+
+    def __init__(self, store, filter_cache_size: int = 64):
+        self.store = store
+        self._stat_key = None
+        self._parts_key = None
+        self.matrix = np.zeros((0, store.info.embedding_dim), dtype=np.float32)
+        self.meta: pa.Table | None = None
+        self._con = None
+        self._filters: OrderedDict = OrderedDict()
+        self._filter_cache_size = filter_cache_size
+        self._id_to_ord: dict[str, int] | None = None
+
+    def invalidate(self) -> None:
+        self._stat_key = None
+
+    def _ensure(self) -> None:
+        info = self.store.root / "meta" / "info.json"
+        try:
+            st = info.stat()
+            key = (st.st_mtime_ns, st.st_size)
+        except OSError:
+            key = None
+        if key is not None and key == self._stat_key:
+            return
+        for attempt in range(3):  # a concurrent commit may rename a file we just listed
+            try:
+                parts = self.store.part_files("memory")
+                pkey = tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in parts)
+                if pkey != self._parts_key:
+                    self._load(parts)
+                    self._parts_key = pkey
+                break
+            except (FileNotFoundError, duckdb.IOException):
+                if attempt == 2:
+                    raise
+        self._stat_key = key
+
+    def _load(self, parts) -> None:
+        dim = self.store.info.embedding_dim
+        for p in parts:
+            self.store._footer(p)  # a corrupt file is named, not a DuckDB stack trace
+        self._filters.clear()
+        self._id_to_ord = None
+        if self._con is not None:
+            self._con.close()
+        self._con = duckdb.connect()
+        if not parts:
+            self.matrix = np.zeros((0, dim), dtype=np.float32)
+            self.meta = pa.table({"id": pa.array([], pa.string()), "category": pa.array([], pa.string()),
+                                  "source_uri": pa.array([], pa.string()), "_ord": pa.array([], pa.int64())})
+        else:
+            t = self._con.sql(
+                f"SELECT * EXCLUDE (crop, embedding), embedding::FLOAT[{dim}] AS embedding, "
+                f"filename AS _file, file_row_number AS _row "
+                f"FROM read_parquet({_sql_list(parts)}, filename = true, file_row_number = true)"
+            ).to_arrow_table()
+            emb = t.column("embedding").combine_chunks()
+            flat = emb.values.to_numpy(zero_copy_only=False)
+            self.matrix = np.ascontiguousarray(flat.reshape(-1, dim), dtype=np.float32)
+            t = t.drop_columns(["embedding"])
+            self.meta = t.append_column("_ord", pa.array(np.arange(t.num_rows, dtype=np.int64)))
+        self._con.register("idx", self.meta)
+
+    def _rows(self, category: str | None, exclude: tuple) -> np.ndarray | None:
+        if category is None and not exclude:
+            return None
+        key = (category, exclude)
+        rows = self._filters.get(key)
+        if rows is None:
+            q = "SELECT _ord FROM idx WHERE (CAST(? AS VARCHAR) IS NULL OR category = ?) "
+            params: list = [category, category]
+            if exclude:
+                q += "AND NOT list_contains(?, source_uri) "
+                params.append(list(exclude))
+            q += "ORDER BY _ord"
+            got = self._con.execute(q, params).fetchnumpy()["_ord"]
+            ords = np.asarray(got, dtype=np.int64)
+            rows = (ords, np.ascontiguousarray(self.matrix[ords]))
+            self._filters[key] = rows
+            if len(self._filters) > self._filter_cache_size:
+                self._filters.popitem(last=False)
+        else:
+            self._filters.move_to_end(key)
+        return rows
+
+    def search(self, q: np.ndarray, k: int, category: str | None, exclude: tuple):
+        from abc_memory.store.store import Hit
+
+        self._ensure()
+        if category is not None:
+            category = str(category).strip().lower()
+        norms = np.linalg.norm(q, axis=1, keepdims=True)
+        q = q / np.maximum(norms, 1e-12)
+        filt = self._rows(category, exclude)
+        if filt is None:
+            ords, mat = None, self.matrix
+        else:
+            ords, mat = filt
+        if mat.shape[0] == 0:
+            return [[] for _ in range(q.shape[0])]
+        scores = q @ mat.T
+        top = topk_rows(scores, k)
+        out = []
+        for qi in range(q.shape[0]):
+            sel = top[qi]
+            glob = sel if ords is None else ords[sel]
+            recs = self.meta.take(pa.array(glob)).drop_columns(list(_INTERNAL)).to_pylist()
+            out.append(
+                [Hit(id=r["id"], score=float(scores[qi, j]), category=r["category"], record=r)
+                 for j, r in zip(sel, recs)]
+            )
+        return out
+
+    def crop_bytes(self, record_id: str) -> bytes:
+        self._ensure()
+        if self._id_to_ord is None:
+            self._id_to_ord = {rid: i for i, rid in enumerate(self.meta.column("id").to_pylist())}
+        i = self._id_to_ord.get(record_id)
+        if i is None:
+            raise StoreError(f"no record with id {record_id} in store {self.store.root}")
+        path = self.meta.column("_file")[i].as_py()
+        row = int(self.meta.column("_row")[i].as_py())
+        pf = pq.ParquetFile(path)
+        start = 0
+        for rg in range(pf.metadata.num_row_groups):
+            n = pf.metadata.row_group(rg).num_rows
+            if row < start + n:
+                t = pf.read_row_group(rg, columns=["crop"])
+                return t.column("crop")[row - start].as_py()
+            start += n
+        raise StoreError(f"record {record_id} not found in {path}")

@@ -1,0 +1,46 @@
+"""DuckDB over the store: the views of ``warehouse/views.sql`` bound to the committed part files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import duckdb
+import pyarrow as pa
+
+from abc_memory.errors import UserError
+from abc_memory.store.schema import REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
+
+VIEWS_SQL = Path(__file__).resolve().parents[2] / "warehouse" / "views.sql"
+
+
+def _source(con, name: str, parts, schema: pa.Schema) -> str:
+    if parts:
+        files = ", ".join("'" + str(p).replace("'", "''") + "'" for p in parts)
+        return f"read_parquet([{files}], union_by_name = true)"
+    con.register(f"_empty_{name}", schema.empty_table())
+    return f"_empty_{name}"
+
+
+def connect(store) -> duckdb.DuckDBPyConnection:
+    con = duckdb.connect()
+    for p in store.part_files("memory"):
+        store._footer(p)  # name a corrupt file before DuckDB trips over it
+    sql = VIEWS_SQL.read_text()
+    sql = sql.replace("{memory_source}", _source(con, "memory", store.part_files("memory"),
+                                                 memory_schema(store.info.embedding_dim)))
+    sql = sql.replace("{sources_source}", _source(con, "sources", store.part_files("sources"), SOURCE_SCHEMA))
+    sql = sql.replace("{rejects_source}", _source(con, "rejects", store.part_files("rejects"), REJECT_SCHEMA))
+    sql = sql.replace("{embedding_dim}", str(store.info.embedding_dim))
+    con.execute(sql)
+    return con
+
+
+def run_sql(con, query: str, params: list | None = None) -> pa.Table:
+    try:
+        rel = con.sql(query, params=params) if params is not None else con.sql(query)
+        if rel is None:  # a statement without a result (SET, CREATE, ...)
+            return pa.table({})
+        return rel.to_arrow_table()
+    except duckdb.Error as exc:
+        msg = str(exc).strip().splitlines()[0]
+        raise UserError(f"SQL error: {msg}") from exc

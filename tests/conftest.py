@@ -1,0 +1,11 @@
+"""Project-wide test settings: no network, Prefect in a temporary home, no telemetry."""
+
+import os
+import tempfile
+
+os.environ.setdefault("DO_NOT_TRACK", "1")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="robo-abc-prefect-"))
+os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
+os.environ.setdefault("MPLBACKEND", "Agg")
