@@ -104,6 +104,7 @@ class VectorIndex:
             flat = emb.values.to_numpy(zero_copy_only=False)
             self.matrix = np.ascontiguousarray(flat.reshape(-1, dim), dtype=np.float32)
             t = t.drop_columns(["embedding"])
+            t = t.combine_chunks()  # take() on one chunk is ~10x faster than on DuckDB's many batches
             self.meta = t.append_column("_ord", pa.array(np.arange(t.num_rows, dtype=np.int64)))
         self._con.register("idx", self.meta)
 

@@ -1,0 +1,165 @@
+"""Every parameter of memory building (Robo-ABC Sec. 3.1 and appendix "Selection of Affordance Buffer").
+
+The paper gives two numbers: 5 points sampled within 4 px of the mean of the
+mapped contact points. Everything else (window size, gates, thresholds) it leaves
+open; each such field says so in its comment and carries the value we measured to
+work on the synthetic benchmark (``benchmarks/extraction.py``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+
+CROP_FORMATS = ("png", "jpeg")
+FEATURES = ("orb", "sift")
+SKIN_FALLBACKS = ("dilate_then_centre", "dilate_then_reject", "reject")
+
+
+@dataclass(frozen=True)
+class EventConfig:
+    """Contact events: runs of frames where one hand touches one object."""
+
+    # Contact states that count (Shan et al. 2020); the paper uses hand-object contact of either kind.
+    contact_states: tuple[str, ...] = ("portable_object", "stationary_object")
+    # Detections below these scores are ignored (paper: not given; Shan et al. use 0.5 / 0.5).
+    min_hand_score: float = 0.5
+    min_object_score: float = 0.5
+    # Runs shorter than this are flicker, not contact (paper: not given).
+    min_run_frames: int = 3
+    # Gaps of at most this many frames inside a run are bridged (paper: not given).
+    max_gap_frames: int = 2
+
+
+@dataclass(frozen=True)
+class SkinConfig:
+    """Skin segmentation inside hand box ∩ object box, after Saxen and Al-Hamadi 2014.
+
+    A Bayes classifier on a 2-D chroma histogram (YCrCb's Cr, Cb): skin likelihood
+    from hand-box pixels that pass an explicit skin rule, non-skin likelihood from
+    object-box pixels outside the hand box. Ranges are the Chai and Ngan 1999 rule.
+    """
+
+    cr_range: tuple[int, int] = (133, 173)
+    cb_range: tuple[int, int] = (77, 127)
+    min_luma: int = 40
+    histogram_bins: int = 32
+    # Posterior P(skin | colour) above which a pixel is skin.
+    posterior_threshold: float = 0.5
+    # Fewest training pixels for a learned histogram; below it the explicit rule alone decides.
+    min_training_pixels: int = 30
+    # Fewest skin pixels in the contact region before the fallbacks start.
+    min_skin_pixels: int = 8
+    # Number of contact points m sampled from the skin pixels (paper: not given).
+    n_contact_points: int = 20
+    # No (or too few) skin pixels: grow the region by this many px, then centre or reject.
+    fallback: str = "dilate_then_centre"
+    dilate_px: int = 6
+    # Not in the paper: grow the F_j object box by the F_c box mapped back through the homography,
+    # because boxes of the visible object miss the part the hand covers (see homography.amodal_box).
+    amodal_object_box: bool = True
+
+
+@dataclass(frozen=True)
+class ClearFrameConfig:
+    """F_c: the sharpest frame near F_j where the object is whole and unoccluded."""
+
+    # Frames searched before / after F_j (paper: "a window" around F_j, size not given). After the
+    # touch the hand moves the object, which a scene homography does not follow, and covers it,
+    # so by default F_c is sought before the touch only.
+    window_before: int = 30
+    window_after: int = 0
+    # Object box closer than this to the frame border counts as cut off (paper: not given).
+    border_margin_px: float = 2.0
+    # Largest (hand box ∩ object box) / object box area still called unoccluded (paper: not given).
+    max_occlusion: float = 0.02
+    # Count skin pixels inside hand boxes, not the whole hand-box overlap, as occlusion (boxes are loose).
+    skin_occlusion: bool = True
+    # Fallback for objects larger than a hand (doors, drawers): a frame also qualifies when no hand
+    # box overlaps the contact region (hand box ∩ object box at F_j, grown by this fraction).
+    contact_region_grow: float = 0.25
+    # Object tracking from F_j outwards: least IoU with the previous box; frames a track may miss.
+    track_min_iou: float = 0.3
+    track_max_gap: int = 3
+
+
+@dataclass(frozen=True)
+class HomographyConfig:
+    """Frame-to-frame homographies chained from F_j to F_c (features outside hand boxes)."""
+
+    feature: str = "orb"
+    n_features: int = 500
+    # ORB pyramid levels: neighbouring frames differ little in scale, so a short pyramid suffices.
+    orb_levels: int = 4
+    # Largest frame step of one link (paper: frame-to-frame, i.e. 1). Longer links mean fewer
+    # estimates; a link that fails its gates is retried with half the step, down to 1.
+    max_step: int = 8
+    # Hand boxes are grown by this many px before being masked out of feature detection.
+    hand_mask_margin_px: float = 6.0
+    ratio_test: float = 0.75
+    ransac_reproj_px: float = 3.0
+    # Gates (paper: not given): every link of the chain must pass both.
+    min_inliers: int = 20
+    max_reprojection_px: float = 2.0
+
+
+@dataclass(frozen=True)
+class PostprocessConfig:
+    """The paper's post-processing: mean of the mapped points, 5 points within 4 px, crop of F_c."""
+
+    n_points: int = 5  # paper
+    radius_px: float = 4.0  # paper
+    # Margin around the object box of F_c, as a fraction of its width / height (paper: not given).
+    crop_margin: float = 0.1
+    crop_format: str = "png"
+    jpeg_quality: int = 95
+    # Not in the paper: keep the contact on the object. A colour model of F_c (object box against a
+    # ring around it) marks the object's pixels; mapped points off it are dropped (if enough stay
+    # on it) and a mean that still falls off it moves to the nearest object pixel at least
+    # ``snap_inset_px`` inside. Detector boxes are loose and the hand often lies beside the object.
+    object_support: bool = True
+    support_bins: int = 8  # per colour channel
+    support_ratio: float = 2.0  # an object colour is this many times denser in the box than in the ring
+    support_ring_px: int = 8
+    support_min_pixels: int = 30
+    support_min_points: int = 3
+    snap_inset_px: float = 3.0
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """Everything that decides which memory records a clip yields; hashed into every record."""
+
+    events: EventConfig = field(default_factory=EventConfig)
+    skin: SkinConfig = field(default_factory=SkinConfig)
+    clear_frame: ClearFrameConfig = field(default_factory=ClearFrameConfig)
+    homography: HomographyConfig = field(default_factory=HomographyConfig)
+    postprocess: PostprocessConfig = field(default_factory=PostprocessConfig)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.homography.feature not in FEATURES:
+            raise ValueError(f"homography.feature must be one of {FEATURES}, got {self.homography.feature!r}")
+        if self.postprocess.crop_format not in CROP_FORMATS:
+            raise ValueError(f"postprocess.crop_format must be one of {CROP_FORMATS}")
+        if self.skin.fallback not in SKIN_FALLBACKS:
+            raise ValueError(f"skin.fallback must be one of {SKIN_FALLBACKS}, got {self.skin.fallback!r}")
+        if self.postprocess.n_points < 1 or self.postprocess.radius_px < 0:
+            raise ValueError("postprocess.n_points must be >= 1 and radius_px >= 0")
+        if self.events.min_run_frames < 1 or self.events.max_gap_frames < 0:
+            raise ValueError("events.min_run_frames must be >= 1 and max_gap_frames >= 0")
+
+    def with_seed(self, seed: int) -> BuildConfig:
+        from dataclasses import replace
+
+        return replace(self, seed=int(seed))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def config_hash(config: BuildConfig) -> str:
+    """Stable short hash of a config: equal configs give equal hashes across runs and machines."""
+    text = json.dumps(config.to_dict(), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]

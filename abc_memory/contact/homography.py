@@ -1,0 +1,165 @@
+"""Chained frame-to-frame homographies from F_j to F_c.
+
+Nearby frames overlap far more than F_j and F_c do, so each link is easy to
+estimate and the product maps F_j to F_c. A link spans up to ``max_step`` frames
+(halved down to 1 when it fails its gates), which saves most of the feature work. Features (ORB or SIFT) are taken
+outside the hand boxes, which move independently of the scene; matches pass
+Lowe's ratio test and RANSAC. Every link must pass the gates (fewest inliers,
+largest mean inlier reprojection error); the first link that fails rejects the
+event with its reason. Features are computed only for the frames of the chain,
+and cached per frame so events sharing frames share the work.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from abc_memory.contact.config import HomographyConfig
+
+Box = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class ChainResult:
+    H: np.ndarray | None  # 3x3, maps F_j pixels to F_c pixels
+    min_inliers: int
+    max_error: float
+    links: int
+    reason: str | None = None
+    frame: int | None = None  # the frame where the chain broke
+    detail: str = ""
+
+
+class FeatureCache:
+    """Keypoints and descriptors per frame, with the hand boxes of that frame masked out."""
+
+    def __init__(self, config: HomographyConfig):
+        self.config = config
+        if config.feature == "orb":
+            self.detector = cv2.ORB_create(nfeatures=config.n_features, nlevels=config.orb_levels)
+            self.norm = cv2.NORM_HAMMING
+        else:
+            self.detector = cv2.SIFT_create(nfeatures=config.n_features)
+            self.norm = cv2.NORM_L2
+        self.matcher = cv2.BFMatcher(self.norm)
+        self._cache: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+
+    def features(self, index: int, bgr: np.ndarray, hand_boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray | None]:
+        if index not in self._cache:
+            grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+            mask = hand_mask(grey.shape, hand_boxes, self.config.hand_mask_margin_px)
+            kps, desc = self.detector.detectAndCompute(grey, mask)
+            pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
+            self._cache[index] = (pts, desc)
+        return self._cache[index]
+
+
+def hand_mask(shape: tuple[int, int], hand_boxes: Sequence[Box], margin: float) -> np.ndarray:
+    """uint8 mask, 255 where features may be taken (outside every grown hand box)."""
+    h, w = shape[:2]
+    mask = np.full((h, w), 255, np.uint8)
+    for b in hand_boxes:
+        x1, y1 = int(max(0, np.floor(b[0] - margin))), int(max(0, np.floor(b[1] - margin)))
+        x2, y2 = int(min(w, np.ceil(b[2] + margin))), int(min(h, np.ceil(b[3] + margin)))
+        mask[y1:y2, x1:x2] = 0
+    return mask
+
+
+def estimate_link(
+    a: tuple[np.ndarray, np.ndarray | None], b: tuple[np.ndarray, np.ndarray | None], cache: FeatureCache
+) -> tuple[np.ndarray | None, int, float, str | None]:
+    """Homography a -> b with (inliers, mean inlier error); reason when it cannot be found."""
+    cfg = cache.config
+    (pa, da), (pb, db) = a, b
+    if da is None or db is None or len(pa) < 4 or len(pb) < 4:
+        return None, 0, float("inf"), "homography_too_few_features"
+    knn = cache.matcher.knnMatch(da, db, k=2)
+    good = [m[0] for m in knn if len(m) == 2 and m[0].distance < cfg.ratio_test * m[1].distance]
+    if len(good) < 4:
+        return None, len(good), float("inf"), "homography_too_few_matches"
+    src = pa[[m.queryIdx for m in good]]
+    dst = pb[[m.trainIdx for m in good]]
+    H, inl = cv2.findHomography(src, dst, cv2.RANSAC, cfg.ransac_reproj_px)
+    if H is None or inl is None:
+        return None, 0, float("inf"), "homography_not_found"
+    inl = inl.ravel().astype(bool)
+    n = int(inl.sum())
+    proj = cv2.perspectiveTransform(src[inl].reshape(-1, 1, 2), H).reshape(-1, 2)
+    err = float(np.linalg.norm(proj - dst[inl], axis=1).mean()) if n else float("inf")
+    return H, n, err, None
+
+
+def chain_homography(
+    frames: Mapping[int, np.ndarray] | Sequence[np.ndarray],
+    hand_boxes: Mapping[int, Sequence[Box]],
+    frame_from: int,
+    frame_to: int,
+    config: HomographyConfig = HomographyConfig(),
+    cache: FeatureCache | None = None,
+) -> ChainResult:
+    """H mapping ``frame_from`` pixels to ``frame_to`` pixels, the product of the per-link homographies."""
+    cache = cache or FeatureCache(config)
+    if frame_from == frame_to:
+        return ChainResult(np.eye(3), 0, 0.0, 0)
+    direction = 1 if frame_to > frame_from else -1
+    H = np.eye(3)
+    min_inl, max_err = 10**9, 0.0
+    cur, links = frame_from, 0
+    fa = cache.features(cur, frames[cur], hand_boxes.get(cur, ()))
+    while cur != frame_to:
+        step = min(max(1, config.max_step), abs(frame_to - cur))
+        while True:  # the longest link that passes the gates, halving the step on failure
+            nxt = cur + direction * step
+            fb = cache.features(nxt, frames[nxt], hand_boxes.get(nxt, ()))
+            Hl, n, err, reason = estimate_link(fa, fb, cache)
+            if not reason and n < config.min_inliers:
+                reason = "homography_inliers_below_gate"
+            elif not reason and err > config.max_reprojection_px:
+                reason = "homography_reprojection_above_gate"
+            if not reason or step == 1:
+                break
+            step //= 2
+        if reason:
+            link = f"link {cur}->{nxt}"
+            detail = {
+                "homography_inliers_below_gate": f"{link}: {n} RANSAC inliers < gate {config.min_inliers}",
+                "homography_reprojection_above_gate": f"{link}: mean inlier reprojection error {err:.2f} px "
+                f"> gate {config.max_reprojection_px}",
+            }.get(reason, f"{link}: {reason.replace('_', ' ')}")
+            return ChainResult(None, n, err, links + 1, reason, cur, detail)
+        H = Hl @ H
+        links += 1
+        min_inl, max_err = min(min_inl, n), max(max_err, err)
+        cur, fa = nxt, fb
+    H = H / H[2, 2]
+    return ChainResult(H, min_inl, max_err, links)
+
+
+def apply_homography(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Map [N, 2] (x, y) points through H."""
+    pts = np.asarray(points, np.float64).reshape(-1, 1, 2)
+    return cv2.perspectiveTransform(pts, H).reshape(-1, 2).astype(np.float32)
+
+
+def amodal_box(box_j: Box, box_c: Box, H: np.ndarray) -> Box:
+    """The object's box at F_j grown by its unoccluded box at F_c mapped back through H^-1.
+
+    Detectors (and ground truth) box the *visible* object; at F_j the hand hides the
+    part it holds, so hand box ∩ visible box can miss the grip. The clear frame shows
+    the whole object; mapped back to F_j it restores the hidden extent.
+    """
+    x1, y1, x2, y2 = box_c
+    corners = np.array([[x1, y1], [x2, y1], [x2, y2], [x1, y2]], np.float32)
+    back = apply_homography(np.linalg.inv(H), corners)
+    if not np.all(np.isfinite(back)):
+        return tuple(box_j)
+    return (
+        float(min(box_j[0], back[:, 0].min())),
+        float(min(box_j[1], back[:, 1].min())),
+        float(max(box_j[2], back[:, 0].max())),
+        float(max(box_j[3], back[:, 1].max())),
+    )

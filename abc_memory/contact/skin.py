@@ -1,0 +1,186 @@
+"""Skin segmentation inside hand box ∩ object box, and the contact points sampled from it.
+
+After Saxen and Al-Hamadi 2014 ("Color-based skin segmentation: an evaluation of
+the state of the art"): skin is told from non-skin by colour alone, best with a
+Bayes classifier on a colour histogram, and chroma (YCrCb's Cr, Cb) keeps most
+of the information while dropping illumination. We have no skin training set
+and every scene differs, so the classifier is trained per frame:
+
+* skin likelihood: a Cr-Cb histogram of hand-box pixels (outside the object box)
+  that pass an explicit skin rule (Chai and Ngan's Cr/Cb ranges);
+* non-skin likelihood: a Cr-Cb histogram of object-box pixels outside the hand box;
+* a pixel of the contact region is skin when P(skin | Cr, Cb) > threshold and it
+  passes the explicit rule. With too little training data the rule alone decides.
+
+Fallbacks (``SkinConfig.fallback``) when the region holds fewer than
+``min_skin_pixels`` skin pixels: grow the region by ``dilate_px`` and retry; then
+either take the region's centre as the single contact point (``dilate_then_centre``)
+or reject the event (``no_skin_pixels``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from abc_memory.contact.config import SkinConfig
+
+Box = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class ContactPoints:
+    """Contact points in F_j pixels, or the reason there are none."""
+
+    points: np.ndarray | None  # [m, 2] float32 (x, y)
+    method: str  # "skin", "skin_dilated", "centre"
+    skin_pixels: int
+    reason: str | None = None
+    detail: str = ""
+
+
+def _int_box(box: Box, w: int, h: int, grow: float = 0.0) -> tuple[int, int, int, int]:
+    x1 = int(np.clip(np.floor(box[0] - grow), 0, w))
+    y1 = int(np.clip(np.floor(box[1] - grow), 0, h))
+    x2 = int(np.clip(np.ceil(box[2] + grow), 0, w))
+    y2 = int(np.clip(np.ceil(box[3] + grow), 0, h))
+    return x1, y1, x2, y2
+
+
+def intersect(a: Box, b: Box) -> Box | None:
+    x1, y1, x2, y2 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
+    if x2 <= x1 or y2 <= y1:
+        return None
+    return (x1, y1, x2, y2)
+
+
+def rule_mask(ycrcb: np.ndarray, config: SkinConfig) -> np.ndarray:
+    """Explicit skin rule in YCrCb: boolean mask."""
+    y, cr, cb = ycrcb[..., 0], ycrcb[..., 1], ycrcb[..., 2]
+    return (
+        (y >= config.min_luma)
+        & (cr >= config.cr_range[0])
+        & (cr <= config.cr_range[1])
+        & (cb >= config.cb_range[0])
+        & (cb <= config.cb_range[1])
+    )
+
+
+def _hist(crcb: np.ndarray, bins: int) -> np.ndarray:
+    """Normalised, lightly smoothed 2-D Cr-Cb histogram of an [N, 2] uint8 array."""
+    idx = (crcb.astype(np.int32) * bins) // 256
+    h = np.zeros((bins, bins), np.float64)
+    np.add.at(h, (idx[:, 0], idx[:, 1]), 1.0)
+    h = cv2.GaussianBlur(h, (3, 3), 0.8)
+    return h / max(h.sum(), 1e-12)
+
+
+class SkinModel:
+    """Per-frame Bayes skin classifier on Cr-Cb histograms (see module docstring)."""
+
+    def __init__(self, bgr: np.ndarray, hand_box: Box, object_box: Box, config: SkinConfig):
+        self.config = config
+        self.ycrcb = cv2.cvtColor(bgr, cv2.COLOR_BGR2YCrCb)
+        h, w = bgr.shape[:2]
+        hx1, hy1, hx2, hy2 = _int_box(hand_box, w, h)
+        ox1, oy1, ox2, oy2 = _int_box(object_box, w, h)
+        in_hand = np.zeros((h, w), bool)
+        in_hand[hy1:hy2, hx1:hx2] = True
+        in_obj = np.zeros((h, w), bool)
+        in_obj[oy1:oy2, ox1:ox2] = True
+        rule = rule_mask(self.ycrcb, config)
+        crcb = self.ycrcb[..., 1:]
+        skin_train = crcb[in_hand & ~in_obj & rule]
+        non_train = crcb[in_obj & ~in_hand]
+        self.learned = len(skin_train) >= config.min_training_pixels and len(non_train) >= config.min_training_pixels
+        if self.learned:
+            ps = _hist(skin_train, config.histogram_bins)
+            pn = _hist(non_train, config.histogram_bins)
+            self.posterior = ps / np.maximum(ps + pn, 1e-12)  # equal priors
+        else:
+            self.posterior = None
+
+    def mask(self, region: tuple[int, int, int, int]) -> np.ndarray:
+        """Boolean skin mask of the pixels of ``region`` (x1, y1, x2, y2 ints)."""
+        x1, y1, x2, y2 = region
+        sub = self.ycrcb[y1:y2, x1:x2]
+        m = rule_mask(sub, self.config)
+        if self.posterior is not None:
+            bins = self.config.histogram_bins
+            idx = (sub[..., 1:].astype(np.int32) * bins) // 256
+            post = self.posterior[idx[..., 0], idx[..., 1]]
+            m &= post > self.config.posterior_threshold
+        return m
+
+
+def skin_mask(bgr: np.ndarray, hand_box: Box, object_box: Box, config: SkinConfig = SkinConfig()) -> np.ndarray:
+    """Full-frame boolean mask of skin pixels inside hand box ∩ object box (empty if disjoint)."""
+    h, w = bgr.shape[:2]
+    out = np.zeros((h, w), bool)
+    inter = intersect(hand_box, object_box)
+    if inter is None:
+        return out
+    region = _int_box(inter, w, h)
+    x1, y1, x2, y2 = region
+    if x2 > x1 and y2 > y1:
+        out[y1:y2, x1:x2] = SkinModel(bgr, hand_box, object_box, config).mask(region)
+    return out
+
+
+def contact_points(
+    bgr: np.ndarray,
+    hand_box: Box,
+    object_box: Box,
+    config: SkinConfig,
+    rng: np.random.Generator,
+) -> ContactPoints:
+    """Sample ``n_contact_points`` skin pixels of hand box ∩ object box at F_j (seeded by ``rng``)."""
+    h, w = bgr.shape[:2]
+    model = SkinModel(bgr, hand_box, object_box, config)
+    inter = intersect(hand_box, object_box)
+    attempts: list[tuple[str, float]] = [("skin", 0.0)]
+    if config.fallback != "reject":
+        attempts.append(("skin_dilated", float(config.dilate_px)))
+    region_box = inter
+    for method, grow in attempts:
+        if inter is None:
+            # Boxes only touch: grow both by ``grow`` and see if they overlap then.
+            region_box = intersect(_grow(hand_box, grow), _grow(object_box, grow)) if grow > 0 else None
+        else:
+            region_box = _grow(inter, grow)
+        if region_box is None:
+            continue
+        region = _int_box(region_box, w, h)
+        x1, y1, x2, y2 = region
+        if x2 <= x1 or y2 <= y1:
+            continue
+        m = model.mask(region)
+        ys, xs = np.nonzero(m)
+        if len(xs) >= config.min_skin_pixels:
+            n = min(config.n_contact_points, len(xs))
+            pick = rng.choice(len(xs), size=n, replace=False)
+            pts = np.stack([xs[pick] + x1 + 0.5, ys[pick] + y1 + 0.5], axis=1).astype(np.float32)
+            return ContactPoints(pts, method, int(len(xs)))
+    if region_box is not None and config.fallback == "dilate_then_centre":
+        base = inter if inter is not None else region_box
+        cx, cy = (base[0] + base[2]) / 2, (base[1] + base[3]) / 2
+        return ContactPoints(np.array([[cx, cy]], np.float32), "centre", 0)
+    if inter is None and region_box is None:
+        return ContactPoints(
+            None, "none", 0, "hand_object_boxes_disjoint",
+            f"hand box {_fmt(hand_box)} does not overlap object box {_fmt(object_box)}",
+        )
+    return ContactPoints(
+        None, "none", 0, "no_skin_pixels",
+        f"fewer than {config.min_skin_pixels} skin pixels in hand box ∩ object box {_fmt(inter or region_box)}",
+    )
+
+
+def _grow(box: Box, px: float) -> Box:
+    return (box[0] - px, box[1] - px, box[2] + px, box[3] + px)
+
+
+def _fmt(box) -> str:
+    return "[" + ", ".join(f"{v:.0f}" for v in box) + "]"

@@ -1,0 +1,619 @@
+"""A built-in CPU hand-object detector for tabletop footage (no weights): skin colour + texture saliency.
+
+What it does, per frame, at a working width of ``work_width`` pixels:
+
+* **Hands**: explicit skin rules in the style of Saxen & Al-Hamadi 2014 (YCrCb
+  ranges of Chai & Ngan, intersected with a permissive HSV hue/saturation rule,
+  which removes most red/orange non-skin surfaces that pass YCrCb alone), then
+  morphological opening/closing and connected components. Pieces closer than
+  ``hand_group_px`` are one hand (a held handle splits fingers from the palm);
+  the ``max_hands`` largest groups above ``min_hand_area_frac`` are hands.
+* **Objects**: *texture saliency against the table*. Kitchen and tabletop
+  surfaces are busy (wood grain, prints, clutter; the synthetic tables are
+  deliberately so), while manipulated objects are mostly smooth, uniformly
+  coloured, shaded surfaces. A pixel is "smooth" when the local mean of its
+  gradient magnitude (strongest colour channel, window ``texture_window``) is
+  below ``smooth_threshold``; smooth, non-skin regions are closed, grown back by
+  half a window (the window erodes their rims) and kept as objects when their
+  area lies in ``[min_object_area_frac, max_object_area_frac]`` of the frame.
+  We chose this over a background model over the clip: a static object on the
+  table is background to such a model until it is picked up, which is exactly
+  the moment we need it; texture saliency needs no clip-level registration.
+* **Sleeves**: the arm leaves the frame, so a smooth region that touches the
+  bottom border (or the lower part of a side border) and touches a hand is the
+  sleeve, not an object. It also tells the hand's side (the arm enters from that
+  side); without a sleeve the side comes from the hand's position in the frame.
+* **Contact**: a hand is in contact with the object whose region overlaps the hand
+  mask dilated by ``contact_dilate_px`` by at least ``min_contact_pixels`` (the most
+  overlap wins). The contact type is ``config.contact_type`` when the caller knows
+  it (e.g. from the category: drawers and doors are stationary); otherwise
+  *stationary* when the object box touches the frame border or covers more than
+  ``stationary_area_frac`` of the frame (furniture does not fit in view), else
+  *portable*. Offset = object box centre - hand box centre, as Shan et al. define it.
+* **Temporal clean-up**: a hand's contact state is the majority over a window of
+  ``smoothing_window`` frames, which removes one-frame flicker at contact onset.
+
+Limits (documented, not hidden): skin-coloured objects (wood, cardboard, bread)
+count as hands or are lost; objects with strong texture (printed packaging) are
+missed, and smooth table regions (a plain tablecloth) are taken for objects; two
+hands that overlap merge into one; a sleeve in a skin colour is taken for the
+arm's skin (its box grows towards the border). Scores are heuristic confidences
+(skin fill ratio, object smoothness), not probabilities. Ids: ``builtin-skin-fg-v1``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from abc_memory.detections.types import FrameDetections, HandDetection, ObjectDetection
+
+DETECTOR_ID = "builtin-skin-fg-v1"
+
+
+@dataclass(frozen=True)
+class BuiltinDetectorConfig:
+    #: frames are processed at this width (aspect kept); boxes are scaled back to full size
+    work_width: int = 320
+    # --- skin (YCrCb after Chai & Ngan 1999, HSV rule after Saxen & Al-Hamadi 2014's survey)
+    skin_cr: tuple[int, int] = (133, 173)
+    skin_cb: tuple[int, int] = (77, 127)
+    skin_min_luma: int = 40
+    use_hsv_rule: bool = True
+    #: hue (degrees) of skin: [0, hue_max] or [hue_wrap_min, 360)
+    skin_hue_max: float = 50.0
+    skin_hue_wrap_min: float = 335.0
+    skin_sat: tuple[float, float] = (0.08, 0.85)
+    skin_open_px: int = 3
+    skin_close_px: int = 5
+    hand_group_px: int = 9
+    min_hand_area_frac: float = 0.003
+    max_hands: int = 2
+    # --- objects (texture saliency)
+    texture_window: int = 7
+    #: mean gradient magnitude (Sobel, intensities in [0, 1]) below which a neighbourhood is smooth
+    smooth_threshold: float = 0.12
+    object_close_px: int = 5
+    min_object_area_frac: float = 0.002
+    max_object_area_frac: float = 0.6
+    max_objects: int = 4
+    # --- sleeves: smooth regions touching the bottom border (or a side border below this height fraction)
+    sleeve_side_border_from: float = 0.45
+    #: a region larger than this fraction of the frame is furniture, never a sleeve
+    sleeve_max_area_frac: float = 0.12
+    # --- contact
+    contact_dilate_px: int = 4
+    min_contact_pixels: int = 12
+    #: 'portable_object' / 'stationary_object' to force the contact type, None to infer it
+    contact_type: str | None = None
+    stationary_area_frac: float = 0.25
+    border_margin_px: int = 2
+    smoothing_window: int = 3
+    # --- clip level: the object the hand moves (camera motion compensated by table-plane homographies)
+    use_motion: bool = True
+    orb_features: int = 1500
+    ransac_px: float = 3.0
+    min_inliers: int = 25
+    #: background = median of the registered frames in [0, background_until * n)
+    background_until: float = 0.45
+    #: after the manipulation = median of the registered frames in [after_from * n, n)
+    after_from: float = 0.88
+    #: colour change (max over channels, 0-255) between background and after that counts as moved
+    change_threshold: int = 40
+    change_open_px: int = 3
+    min_moved_area_frac: float = 0.002
+    #: background pixels within this distance (px) of skin in a frame are not taken from that frame
+    #: (0: off; on the synthetic clips it removed hand ghosts but also real background, net worse)
+    background_hand_px: int = 0
+    #: erosion radius (px) that separates the arm from the object it holds before labelling
+    split_px: int = 2
+    #: skin within this distance (px) of the moved region at the end is the part of the hand holding it
+    hold_px: int = 6
+    #: a hand touches the moved object when this many of its skin pixels lie over the object's
+    #: footprint (the fingers occlude it), after dilating the hand by ``moved_contact_dilate_px``
+    moved_contact_pixels: int = 10
+    moved_contact_dilate_px: int = 6
+    #: the object has started to move from the first frame where the running median (over
+    #: ``motion_onset_frames``) of the fraction of its footprint that differs from the background
+    #: (not counting skin) exceeds ``motion_onset_frac``
+    motion_onset_frac: float = 0.1
+    motion_onset_frames: int = 5
+    #: contact starts at most this many frames before the object starts to move (grasp, then lift: the
+    #: hand passes over the object in the image before it touches it, so overlap alone fires early)
+    grasp_lead_frames: int = 6
+    #: with a moved object, per-frame sleeve/side analysis runs on every n-th frame and is voted
+    side_vote_stride: int = 5
+
+
+def _disk(px: int):
+    import cv2
+
+    px = max(1, int(px))
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (px, px))
+
+
+def skin_mask(bgr: np.ndarray, config: BuiltinDetectorConfig = BuiltinDetectorConfig()) -> np.ndarray:
+    """Boolean skin mask by the explicit YCrCb (+ HSV) rules, before morphology."""
+    import cv2
+
+    ycrcb = cv2.cvtColor(bgr, cv2.COLOR_BGR2YCrCb)
+    y, cr, cb = ycrcb[..., 0], ycrcb[..., 1], ycrcb[..., 2]
+    m = (
+        (y >= config.skin_min_luma)
+        & (cr >= config.skin_cr[0])
+        & (cr <= config.skin_cr[1])
+        & (cb >= config.skin_cb[0])
+        & (cb <= config.skin_cb[1])
+    )
+    if config.use_hsv_rule:
+        hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV_FULL)
+        hue = hsv[..., 0].astype(np.float32) * (360.0 / 256.0)
+        sat = hsv[..., 1].astype(np.float32) / 255.0
+        m &= ((hue <= config.skin_hue_max) | (hue >= config.skin_hue_wrap_min)) & (
+            (sat >= config.skin_sat[0]) & (sat <= config.skin_sat[1])
+        )
+    return m
+
+
+def smooth_mask(bgr: np.ndarray, config: BuiltinDetectorConfig = BuiltinDetectorConfig()) -> np.ndarray:
+    """Boolean mask of low-texture neighbourhoods (candidate object surfaces)."""
+    import cv2
+
+    f = bgr.astype(np.float32) / 255.0
+    gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.sqrt((gx * gx + gy * gy).max(axis=2))
+    k = max(3, int(config.texture_window) | 1)
+    energy = cv2.blur(mag, (k, k))
+    return energy < config.smooth_threshold
+
+
+@dataclass
+class _Hand:
+    mask: np.ndarray
+    box: tuple[int, int, int, int]  # work-resolution x1, y1, x2, y2 (exclusive)
+    area: int
+    fill: float
+    side: str = "right"
+
+
+@dataclass
+class _Object:
+    mask: np.ndarray
+    box: tuple[int, int, int, int]
+    area: int
+    score: float
+
+
+def _box_of(mask: np.ndarray) -> tuple[int, int, int, int]:
+    ys, xs = np.nonzero(mask)
+    return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
+
+
+class BuiltinDetector:
+    """Skin-colour hands, texture-saliency objects, contact from overlap. See the module docstring."""
+
+    id = DETECTOR_ID
+
+    def __init__(self, config: BuiltinDetectorConfig = BuiltinDetectorConfig()):
+        if config.contact_type not in (None, "portable_object", "stationary_object"):
+            raise ValueError(
+                f"contact_type must be None, 'portable_object' or 'stationary_object', got {config.contact_type!r}"
+            )
+        self.config = config
+
+    # ---- one frame ----
+
+    def _hands(self, skin: np.ndarray) -> list[_Hand]:
+        import cv2
+
+        cfg = self.config
+        m = skin.astype(np.uint8)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.skin_open_px))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(cfg.skin_close_px))
+        grouped = cv2.dilate(m, _disk(cfg.hand_group_px))
+        n, labels = cv2.connectedComponents(grouped, connectivity=8)
+        min_area = cfg.min_hand_area_frac * m.size
+        hands = []
+        for k in range(1, n):
+            pix = (labels == k) & (m > 0)
+            area = int(pix.sum())
+            if area < min_area:
+                continue
+            box = _box_of(pix)
+            fill = area / max((box[2] - box[0]) * (box[3] - box[1]), 1)
+            hands.append(_Hand(mask=pix, box=box, area=area, fill=fill))
+        hands.sort(key=lambda h: -h.area)
+        return hands[: cfg.max_hands]
+
+    def _regions(self, bgr: np.ndarray, skin: np.ndarray) -> list[tuple[np.ndarray, int]]:
+        """Smooth non-skin regions: (mask, area)."""
+        import cv2
+
+        cfg = self.config
+        smooth = smooth_mask(bgr, cfg) & ~cv2.dilate(skin.astype(np.uint8), _disk(3)).astype(bool)
+        m = cv2.morphologyEx(smooth.astype(np.uint8), cv2.MORPH_OPEN, _disk(3))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        total = m.size
+        out = []
+        grow = _disk(max(3, cfg.texture_window // 2 * 2 + 1))
+        for k in range(1, n):
+            area = int(stats[k, cv2.CC_STAT_AREA])
+            if area < cfg.min_object_area_frac * total or area > cfg.max_object_area_frac * total:
+                continue
+            reg = cv2.dilate((labels == k).astype(np.uint8), grow).astype(bool) & ~skin
+            out.append((reg, area))
+        return out
+
+    def _is_sleeve(self, reg: np.ndarray, hands: list[_Hand]) -> bool:
+        import cv2
+
+        cfg = self.config
+        h, w = reg.shape
+        if reg.sum() > cfg.sleeve_max_area_frac * h * w:
+            return False
+        b = cfg.border_margin_px + 1
+        from_y = int(cfg.sleeve_side_border_from * h)
+        touches = reg[h - b :, :].any() or reg[from_y:, :b].any() or reg[from_y:, w - b :].any()
+        if not touches:
+            return False
+        near = cv2.dilate(reg.astype(np.uint8), _disk(2 * cfg.contact_dilate_px + 1)).astype(bool)
+        return any((near & hd.mask).any() for hd in hands)
+
+    def _side(self, hand: _Hand, sleeve: np.ndarray | None, width: int) -> str:
+        cx = (hand.box[0] + hand.box[2]) / 2
+        if sleeve is not None and sleeve.any():
+            ys, xs = np.nonzero(sleeve)
+            # the arm's far end: the sleeve pixels nearest the frame bottom
+            low = ys >= ys.max() - 3
+            ax = float(xs[low].mean())
+            if abs(ax - cx) > 0.05 * width:
+                return "right" if ax > cx else "left"
+        return "right" if cx >= width / 2 else "left"
+
+    def _work(self, bgr: np.ndarray) -> tuple[np.ndarray, float]:
+        import cv2
+
+        H, W = bgr.shape[:2]
+        scale = min(1.0, self.config.work_width / W)
+        if scale >= 1:
+            return bgr, 1.0
+        size = (max(1, round(W * scale)), max(1, round(H * scale)))
+        return cv2.resize(bgr, size, interpolation=cv2.INTER_AREA), scale
+
+    def _frame_objects(self, small: np.ndarray, skin: np.ndarray, hands: list[_Hand]):
+        """Texture-saliency objects and sleeves of one frame (work resolution)."""
+        objects: list[_Object] = []
+        sleeves: list[np.ndarray] = []
+        for reg, area in self._regions(small, skin):
+            if hands and self._is_sleeve(reg, hands):
+                sleeves.append(reg)
+                continue
+            box = _box_of(reg)
+            fill = area / max((box[2] - box[0]) * (box[3] - box[1]), 1)
+            objects.append(
+                _Object(mask=reg, box=box, area=area, score=float(np.clip(0.5 + 0.5 * fill, 0, 1)))
+            )
+        objects.sort(key=lambda o: -o.area)
+        return objects[: self.config.max_objects], sleeves
+
+    def _assemble(
+        self,
+        frame: int,
+        shape,
+        scale: float,
+        hands: list[_Hand],
+        objects: list[_Object],
+        sleeves,
+        w: int,
+        h: int,
+        moved: bool = False,
+    ) -> FrameDetections:
+        import cv2
+
+        cfg = self.config
+        H, W = shape[:2]
+        inv = 1.0 / scale
+
+        def full(box) -> tuple[float, float, float, float]:
+            return (box[0] * inv, box[1] * inv, min(box[2] * inv, W), min(box[3] * inv, H))
+
+        out_objects = [ObjectDetection(box=full(o.box), score=o.score) for o in objects]
+        out_hands = []
+        ring = _disk(2 * cfg.contact_dilate_px + 1)
+        touch = _disk(2 * cfg.moved_contact_dilate_px + 1) if moved else ring
+        need = cfg.moved_contact_pixels if moved else cfg.min_contact_pixels
+        for hd in hands:
+            sleeve = None
+            grown = cv2.dilate(hd.mask.astype(np.uint8), ring).astype(bool)
+            for s in sleeves:
+                if (grown & s).any():
+                    sleeve = s if sleeve is None else (sleeve | s)
+            side = self._side(hd, sleeve, w)
+            contact = cv2.dilate(hd.mask.astype(np.uint8), touch).astype(bool) if moved else grown
+            best, best_px = None, 0
+            for k, o in enumerate(objects):
+                px = int((contact & o.mask).sum())
+                if px >= need and px > best_px:
+                    best, best_px = k, px
+            hbox = full(hd.box)
+            if best is None:
+                state, offset = "no_contact", (0.0, 0.0)
+            else:
+                o = out_objects[best]
+                state = cfg.contact_type or self._contact_type(objects[best], w, h)
+                hc = ((hbox[0] + hbox[2]) / 2, (hbox[1] + hbox[3]) / 2)
+                offset = (o.centre[0] - hc[0], o.centre[1] - hc[1])
+            out_hands.append(
+                HandDetection(
+                    box=hbox, score=float(np.clip(hd.fill, 0, 1)), side=side, state=state, offset=offset
+                )
+            )
+        if len(out_hands) == 2 and out_hands[0].side == out_hands[1].side:
+            # two hands, one side: the one further left is the left hand
+            a, b = sorted(out_hands, key=lambda x: x.centre[0])
+            out_hands = [replace(a, side="left"), replace(b, side="right")]
+        return FrameDetections(
+            frame=int(frame), width=W, height=H, hands=tuple(out_hands), objects=tuple(out_objects)
+        )
+
+    def detect_frame(self, bgr: np.ndarray, frame: int = 0) -> FrameDetections:
+        """Detections of one BGR frame from its own pixels only (texture saliency; no clip context)."""
+        small, scale = self._work(bgr)
+        skin = skin_mask(small, self.config)
+        hands = self._hands(skin)
+        objects, sleeves = self._frame_objects(small, skin, hands)
+        h, w = small.shape[:2]
+        return self._assemble(frame, bgr.shape, scale, hands, objects, sleeves, w, h)
+
+    # ---- clip level: the object that the hand moves ----
+
+    def _register(self, smalls: list[np.ndarray], skins: list[np.ndarray]) -> list[np.ndarray | None]:
+        """Homography of every frame onto frame 0 (table plane; skin masked out), or None if it fails."""
+        import cv2
+
+        cfg = self.config
+        orb = cv2.ORB_create(nfeatures=cfg.orb_features)
+        matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+
+        def feats(k):
+            grey = cv2.cvtColor(smalls[k], cv2.COLOR_BGR2GRAY)
+            mask = (~cv2.dilate(skins[k].astype(np.uint8), _disk(9)).astype(bool)).astype(np.uint8) * 255
+            return orb.detectAndCompute(grey, mask)
+
+        kp0, d0 = feats(0)
+        out: list[np.ndarray | None] = [np.eye(3)]
+        for k in range(1, len(smalls)):
+            kp, d = feats(k)
+            H = None
+            if d is not None and d0 is not None and len(kp) >= 8:
+                pairs = matcher.knnMatch(d, d0, k=2)
+                good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
+                if len(good) >= cfg.min_inliers:
+                    src = np.float32([kp[m.queryIdx].pt for m in good])
+                    dst = np.float32([kp0[m.trainIdx].pt for m in good])
+                    H, inl = cv2.findHomography(src, dst, cv2.RANSAC, cfg.ransac_px)
+                    if H is None or inl is None or int(inl.sum()) < cfg.min_inliers:
+                        H = None
+            out.append(H)
+        return out
+
+    def _moved_object(self, smalls, skins, homs) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(mask, background)`` in frame-0 coordinates: what moved between the start and the end of the
+        clip next to a hand, and the median background before it moved; None if nothing did."""
+        import cv2
+
+        cfg = self.config
+        n = len(smalls)
+        h, w = smalls[0].shape[:2]
+        ok = [k for k in range(n) if homs[k] is not None]
+        before = [k for k in ok if k < max(1, int(cfg.background_until * n))]
+        after = [k for k in ok if k >= int(cfg.after_from * n)]
+        if len(before) < 3 or len(after) < 2:
+            return None
+
+        def stack(ks, avoid_hands: bool):
+            imgs, valid = [], np.ones((h, w), bool)
+            ones = np.full((h, w), 255, np.uint8)
+            for k in ks:
+                img = cv2.warpPerspective(smalls[k], homs[k], (w, h), flags=cv2.INTER_LINEAR).astype(
+                    np.float32
+                )
+                if avoid_hands:
+                    # a hand that lingers (hovering before the grasp) would leave a ghost in the median
+                    near = cv2.warpPerspective(
+                        skins[k].astype(np.uint8), homs[k], (w, h), flags=cv2.INTER_NEAREST
+                    )
+                    near = cv2.dilate(near, _disk(2 * cfg.background_hand_px + 1)).astype(bool)
+                    img[near] = np.nan
+                imgs.append(img)
+                valid &= cv2.warpPerspective(ones, homs[k], (w, h), flags=cv2.INTER_NEAREST) > 0
+            st = np.stack(imgs)
+            med = np.nanmedian(st, axis=0) if avoid_hands else np.median(st, axis=0)
+            if avoid_hands:  # pixels always near a hand: plain median
+                med = np.where(np.isnan(med), np.median(np.nan_to_num(st, nan=0.0), axis=0), med)
+            return med.astype(np.uint8), valid
+
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are handled above
+            bg, v1 = stack(before, cfg.background_hand_px > 0)
+        end, v2 = stack(after, False)
+        valid = cv2.erode((v1 & v2).astype(np.uint8), _disk(5)).astype(bool)
+        change = np.abs(end.astype(np.int16) - bg.astype(np.int16)).max(axis=2) > cfg.change_threshold
+        end_skin = skin_mask(end, cfg)
+        skin_any = cv2.dilate((end_skin | skin_mask(bg, cfg)).astype(np.uint8), _disk(5)).astype(bool)
+        m = (change & valid & ~skin_any).astype(np.uint8)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.change_open_px))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
+        # erode before labelling: the arm and the held object touch at the wrist; apart, the arm
+        # reaches the border and the object does not
+        cut = cv2.erode(m, _disk(2 * cfg.split_px + 1))
+        n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(cut, connectivity=8)
+        near_hand = cv2.dilate(end_skin.astype(np.uint8), _disk(31)).astype(bool)
+        inner = np.zeros((h, w), bool)
+        b = cfg.border_margin_px + 1
+        inner[b : h - b, b : w - b] = True
+        border = cv2.dilate((~valid | ~inner).astype(np.uint8), _disk(2 * cfg.split_px + 3)).astype(bool)
+        keep = np.zeros((h, w), bool)
+        arm = np.zeros((h, w), bool)
+        kept = []
+        for k in range(1, n_cc):
+            comp = labels == k
+            if (comp & border).any():
+                arm |= comp  # the arm (it leaves the frame) or a registration artefact at the edge
+                continue
+            if stats[k, cv2.CC_STAT_AREA] < cfg.min_moved_area_frac * h * w or not (comp & near_hand).any():
+                continue
+            kept.append(comp)
+        grow = _disk(2 * cfg.split_px + 3)
+        arm = cv2.dilate(arm.astype(np.uint8), grow).astype(bool)
+        for comp in kept:
+            comp = cv2.dilate(comp.astype(np.uint8), grow).astype(bool) & (m > 0) & ~arm
+            # the hull of the region and the fingers holding it at the end fills the hole the hand leaves
+            # in the change mask (the part it holds is hidden under it)
+            hold = end_skin & cv2.dilate(comp.astype(np.uint8), _disk(2 * cfg.hold_px + 1)).astype(bool)
+            pts = np.argwhere(comp | hold)[:, ::-1].astype(np.int32)
+            hull = cv2.convexHull(pts)
+            canvas = keep.astype(np.uint8)
+            cv2.fillConvexPoly(canvas, hull, 1)
+            keep = canvas.astype(bool)
+        return (keep, bg) if keep.any() else None
+
+    def _motion_onset(self, smalls, skins, homs, footprint, background) -> int | None:
+        """First frame where the object has visibly left its place (see ``motion_onset_frac``)."""
+        import cv2
+
+        cfg = self.config
+        h, w = smalls[0].shape[:2]
+        area = max(int(footprint.sum()), 1)
+        fracs = []
+        for k in range(len(smalls)):
+            warped = cv2.warpPerspective(smalls[k], homs[k], (w, h), flags=cv2.INTER_LINEAR)
+            skin = cv2.warpPerspective(skins[k].astype(np.uint8), homs[k], (w, h), flags=cv2.INTER_NEAREST)
+            skin = cv2.dilate(skin, _disk(5)).astype(bool)
+            diff = (
+                np.abs(warped.astype(np.int16) - background.astype(np.int16)).max(axis=2)
+                > cfg.change_threshold
+            )
+            fracs.append(float((diff & footprint & ~skin).sum()) / area)
+        win = max(1, int(cfg.motion_onset_frames))
+        for k in range(len(fracs) - win + 1):
+            if float(np.median(fracs[k : k + win])) > cfg.motion_onset_frac:
+                # the first frame of the window that is itself above the threshold
+                return next(j for j in range(k, k + win) if fracs[j] > cfg.motion_onset_frac)
+        return None
+
+    def detect(self, frames: Iterable) -> dict[int, FrameDetections]:
+        """Detections for every frame: ``frames`` is a frame source, ``(index, t, bgr)`` tuples, or BGR arrays."""
+        import cv2
+
+        cfg = self.config
+        indices, shapes, smalls, scales = [], [], [], []
+        for k, item in enumerate(frames):
+            if isinstance(item, tuple):
+                index, bgr = int(item[0]), item[-1]
+            else:
+                index, bgr = k, item
+            bgr = np.asarray(bgr)
+            small, scale = self._work(bgr)
+            indices.append(index)
+            shapes.append(bgr.shape)
+            smalls.append(small)
+            scales.append(scale)
+        if not smalls:
+            return {}
+        skins = [skin_mask(s, cfg) for s in smalls]
+        hands = [self._hands(sk) for sk in skins]
+        moved = None
+        homs: list = []
+        same_size = len({s.shape for s in smalls}) == 1
+        if cfg.use_motion and same_size and len(smalls) >= 8:
+            homs = self._register(smalls, skins)
+            moved = self._moved_object(smalls, skins, homs)
+        raw: dict[int, FrameDetections] = {}
+        if moved is None:
+            for k, index in enumerate(indices):
+                h, w = smalls[k].shape[:2]
+                objects, sleeves = self._frame_objects(smalls[k], skins[k], hands[k])
+                raw[index] = self._assemble(index, shapes[k], scales[k], hands[k], objects, sleeves, w, h)
+            return self._smooth(raw)
+        footprint, background = moved
+        h, w = smalls[0].shape[:2]
+        filled, last = [], np.eye(3)
+        for H in homs:
+            last = H if H is not None else last
+            filled.append(last)
+        onset = self._motion_onset(smalls, skins, filled, footprint, background)
+        first_contact = len(smalls) if onset is None else max(0, onset - cfg.grasp_lead_frames)
+        votes: list[str] = []
+        for k in range(0, len(smalls), max(1, cfg.side_vote_stride)):
+            if len(hands[k]) == 1:
+                _, sleeves = self._frame_objects(smalls[k], skins[k], hands[k])
+                votes.append(
+                    self._assemble(indices[k], shapes[k], scales[k], hands[k], [], sleeves, w, h)
+                    .hands[0]
+                    .side
+                )
+        clip_side = max(("left", "right"), key=votes.count) if votes else None
+        for k, index in enumerate(indices):
+            objects = []
+            mask = cv2.warpPerspective(
+                footprint.astype(np.uint8), np.linalg.inv(filled[k]), (w, h), flags=cv2.INTER_NEAREST
+            ).astype(bool)
+            if mask.any():
+                objects = [_Object(mask=mask, box=_box_of(mask), area=int(mask.sum()), score=0.9)]
+            touching = objects if k >= first_contact else []
+            det = self._assemble(index, shapes[k], scales[k], hands[k], touching, [], w, h, moved=True)
+            if not touching and objects:
+                inv = 1.0 / scales[k]
+                b = objects[0].box
+                box = (b[0] * inv, b[1] * inv, min(b[2] * inv, shapes[k][1]), min(b[3] * inv, shapes[k][0]))
+                det = replace(det, objects=(ObjectDetection(box=box, score=0.9),))
+            if clip_side is not None and len(det.hands) == 1:
+                det = replace(det, hands=(replace(det.hands[0], side=clip_side),))
+            raw[index] = det
+        return self._smooth(raw)
+
+    def _contact_type(self, obj: _Object, w: int, h: int) -> str:
+        m = self.config.border_margin_px
+        x1, y1, x2, y2 = obj.box
+        on_border = x1 <= m or y1 <= m or x2 >= w - m or y2 >= h - m
+        big = (x2 - x1) * (y2 - y1) > self.config.stationary_area_frac * w * h
+        return "stationary_object" if on_border or big else "portable_object"
+
+    def _smooth(self, raw: dict[int, FrameDetections]) -> dict[int, FrameDetections]:
+        """Majority vote of each hand's contact state over a centred window (hands matched by side)."""
+        win = int(self.config.smoothing_window)
+        if win <= 1 or len(raw) < 2:
+            return raw
+        frames = sorted(raw)
+        half = win // 2
+        out = {}
+        for pos, f in enumerate(frames):
+            det = raw[f]
+            hands = []
+            for hd in det.hands:
+                votes = []
+                for q in range(max(0, pos - half), min(len(frames), pos + half + 1)):
+                    for other in raw[frames[q]].hands:
+                        if other.side == hd.side:
+                            votes.append(other.in_object_contact)
+                            break
+                    else:
+                        votes.append(False)
+                in_contact = sum(votes) * 2 > len(votes)
+                if in_contact == hd.in_object_contact:
+                    hands.append(hd)
+                elif not in_contact:
+                    hands.append(replace(hd, state="no_contact", offset=(0.0, 0.0)))
+                else:
+                    hands.append(
+                        hd
+                    )  # a contact the neighbours agree on but this frame missed: no object to name
+            out[f] = replace(det, hands=tuple(hands))
+        return out

@@ -1,0 +1,65 @@
+"""EPIC-KITCHENS-100 hand-object detections (Shan et al. 2020 detector, one pickle per video).
+
+Layout as EPIC ships it: ``<root>/<participant>/<video_id>.pkl`` (``P01/P01_01.pkl``);
+``path`` may be that root (with ``video_id``), the participant folder, or the file.
+Boxes and offsets are normalised to the frame and scaled here to ``width`` x
+``height`` (EPIC's detections were made on 456x256 frames, the default; pass the
+frame source's size to get pixels of your frames). Frame numbers become 0-based.
+The pickle is read with :func:`~abc_memory.detections.hoa_proto.load_pickle`,
+which admits no class, so a hostile file fails before anything runs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from abc_memory.detections.hoa_proto import decode_frame, load_pickle
+from abc_memory.detections.types import FrameDetections
+from abc_memory.errors import InputError
+
+EPIC_WIDTH, EPIC_HEIGHT = 456, 256
+
+
+def resolve_hoa_path(path: str | Path, video_id: str | None = None) -> Path:
+    """The pickle file for ``path`` (a file, a participant folder or the EPIC root) and ``video_id``."""
+    path = Path(path)
+    if path.is_file():
+        return path
+    if not path.exists():
+        raise InputError(f"{path}: no such hand-object file or folder")
+    if video_id is None:
+        raise InputError(
+            f"{path} is a folder: pass the video id (e.g. P01_01) to find <participant>/<video_id>.pkl"
+        )
+    participant = video_id.split("_")[0]
+    for cand in (path / participant / f"{video_id}.pkl", path / f"{video_id}.pkl"):
+        if cand.is_file():
+            return cand
+    raise InputError(
+        f"{path}: no {participant}/{video_id}.pkl (EPIC layout <root>/<participant>/<video_id>.pkl)"
+    )
+
+
+def load_hoa(
+    path: str | Path, width: int = EPIC_WIDTH, height: int = EPIC_HEIGHT, video_id: str | None = None
+) -> dict[int, FrameDetections]:
+    """``{frame: FrameDetections}`` in pixels of a ``width`` x ``height`` frame, 0-based frames."""
+    if width <= 0 or height <= 0:
+        raise InputError(f"frame size must be positive, got {width}x{height}")
+    file = resolve_hoa_path(path, video_id)
+    messages = load_pickle(file)
+    if not messages:
+        raise InputError(f"{file}: no detections (the list is empty)")
+    expect_id = video_id or file.stem
+    out: dict[int, FrameDetections] = {}
+    for k, data in enumerate(messages):
+        try:
+            vid, det = decode_frame(data, int(width), int(height))
+        except Exception as exc:  # noqa: BLE001 - a malformed message is the file's fault
+            raise InputError(f"{file}: message {k} is not a valid EPIC Detections message: {exc}") from exc
+        if vid and vid != expect_id:
+            raise InputError(f"{file}: message {k} belongs to video {vid!r}, expected {expect_id!r}")
+        if det.frame in out:
+            raise InputError(f"{file}: message {k} repeats frame_number {det.frame + 1}")
+        out[det.frame] = det
+    return out

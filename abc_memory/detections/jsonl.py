@@ -1,0 +1,78 @@
+"""The project's detections file: JSON Lines, one ``FrameDetections`` object per line.
+
+The contract is ``schemas/detections.v1.json`` (generated from the code). Every
+error names the file and the 1-based line number; blank lines are allowed; an
+empty file is an error ("no detections"), and so is a frame that appears twice.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+from abc_memory.detections.types import FrameDetections
+from abc_memory.errors import InputError
+
+
+def _check_finite(det: FrameDetections) -> None:
+    if det.width <= 0 or det.height <= 0:
+        raise ValueError(f"width and height must be > 0, got {det.width}x{det.height}")
+    for what, items in (("hand", det.hands), ("object", det.objects)):
+        for k, d in enumerate(items):
+            values = list(d.box) + [d.score] + list(getattr(d, "offset", ()))
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{what} {k} has a non-finite box, score or offset: {d.to_json()}")
+
+
+def parse_line(line: str) -> FrameDetections:
+    det = FrameDetections.from_json(json.loads(line))
+    _check_finite(det)
+    return det
+
+
+def load_jsonl(path: str | Path) -> dict[int, FrameDetections]:
+    """``{frame: FrameDetections}`` from a detections JSON Lines file; InputError names file and line."""
+    path = Path(path)
+    out: dict[int, FrameDetections] = {}
+    try:
+        f = open(path, encoding="utf-8")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise InputError(f"cannot read detections {path}: {exc.strerror or exc}") from exc
+    with f:
+        lineno = 0
+        try:
+            for lineno, line in enumerate(f, start=1):  # noqa: B007 - lineno is used in the error
+                if not line.strip():
+                    continue
+                try:
+                    det = parse_line(line)
+                except json.JSONDecodeError as exc:
+                    raise InputError(
+                        f"{path}:{lineno}: not valid JSON: {exc.msg} (column {exc.colno})"
+                    ) from exc
+                except (ValueError, TypeError, KeyError) as exc:
+                    raise InputError(f"{path}:{lineno}: bad detections: {exc}") from exc
+                if det.frame in out:
+                    raise InputError(f"{path}:{lineno}: frame {det.frame} appears twice")
+                out[det.frame] = det
+        except UnicodeDecodeError as exc:
+            raise InputError(f"{path}:{lineno + 1}: not UTF-8 text: {exc.reason}") from exc
+    if not out:
+        raise InputError(f"{path}: no detections (the file is empty)")
+    return out
+
+
+def dump_jsonl(detections: dict[int, FrameDetections] | Iterable[FrameDetections], path: str | Path) -> Path:
+    """Write detections sorted by frame, atomically (temporary name, then rename)."""
+    path = Path(path)
+    items = detections.values() if isinstance(detections, dict) else detections
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        for det in sorted(items, key=lambda d: d.frame):
+            f.write(det.to_line() + "\n")
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,189 @@
+"""Affordance benchmark: SR / NSS / DTM of the weight-free defaults on synthetic data, with floors.
+
+Memory: synthetic egocentric clips of the seen categories (``--clips`` per category,
+jsonl detections, default encoder). Evaluation: synthetic AGD20K-layout scenes of
+the seen and unseen categories (``--scenes`` per category), default correspondence.
+Beside every figure, in the same run: the object-box centre and a seeded random
+point in the box. Writes ``benchmarks/results/affordance.json`` and ``.md``, and the
+full evaluation report (tables, plots, per-image metrics) in
+``benchmarks/results/affordance/``.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/affordance.py            # the full run
+    PYTHONPATH=. .venv/bin/python benchmarks/affordance.py --quick    # a smoke run (2 clips, 2 scenes)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+GOALS = {"sr_seen": 0.70, "sr_unseen": 0.50, "floor_ratio": 1.5, "query_p50_s": 2.0}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--clips", type=int, default=2, help="memory clips per seen category (>= 2)")
+    ap.add_argument("--scenes", type=int, default=5, help="evaluation scenes per category (>= 5)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--work", default=str(HERE / "work" / "affordance"), help="scratch folder (git-ignored)")
+    ap.add_argument("--out", default=str(HERE / "results"), help="results folder")
+    ap.add_argument("--quick", action="store_true", help="a smoke run: 1 clip, 2 scenes per category")
+    ap.add_argument("--reuse", action="store_true", help="reuse the memory and scenes in --work if present")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.clips, args.scenes = 1, 2
+
+    from abc_memory.build import build
+    from abc_memory.store import MemoryStore
+    from abc_memory.synth.clips import generate_clips
+    from abc_memory.synth.objects import SEEN_CATEGORIES, UNSEEN_CATEGORIES
+    from abc_memory.synth.scenes import generate_scenes
+    from runtime.eval.agd20k import open_dataset
+    from runtime.eval.evaluate import CENTRE, RANDOM, EvalConfig, evaluate
+    from runtime.eval.report import write_report
+    from runtime.query import AffordanceQuery
+
+    work = Path(args.work)
+    if work.exists() and not args.reuse:
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    seen, unseen = list(SEEN_CATEGORIES), list(UNSEEN_CATEGORIES)
+    timings = {}
+
+    t = time.perf_counter()
+    clips, store_root = work / "clips", work / "store"
+    if not (args.reuse and store_root.exists()):
+        generate_clips(clips, seen, args.clips, args.seed)
+        timings["synth_clips_s"] = time.perf_counter() - t
+        t = time.perf_counter()
+        summary = build([clips], store_root, labels="auto", detector="jsonl", encoder="default", progress=False)
+        timings["build_s"] = time.perf_counter() - t
+        print(f"memory: {summary}")
+    store = MemoryStore.open(store_root)
+    t = time.perf_counter()
+    scenes = work / "scenes"
+    if not (args.reuse and (scenes / "agd20k").exists()):
+        generate_scenes(scenes, seen + unseen, args.scenes, args.seed + 1)
+    timings["synth_scenes_s"] = time.perf_counter() - t
+
+    ds = open_dataset(scenes / "agd20k")
+    query = AffordanceQuery(store)
+    t = time.perf_counter()
+    res = evaluate(ds, query, EvalConfig(seed=args.seed), progress=True)
+    timings["evaluate_s"] = time.perf_counter() - t
+    out = Path(args.out)
+    report_dir = out / "affordance"
+    write_report(res, ds, report_dir, title="Affordance benchmark (synthetic, weight-free defaults)")
+
+    main_m = res["main_method"]
+    s = res["summary"]
+
+    def fig(group, m):
+        a = s[group][m]
+        return {"n": a["n"], "sr": a["sr"], "nss": a["nss"], "dtm": a["dtm"]}
+
+    lat = res["latency"]
+    result = {
+        "benchmark": "affordance",
+        "machine": {"python": platform.python_version(), "platform": platform.platform(), "cpu": platform.processor()},
+        "params": {"clips_per_category": args.clips, "scenes_per_category": args.scenes, "seed": args.seed,
+                   "seen_categories": seen, "unseen_categories": unseen},
+        "memory": {"records": store.count(), "categories": store.categories()},
+        "encoder_id": res["encoder_id"],
+        "backend_id": res["backend_id"],
+        "method": main_m,
+        **{g: fig(g, main_m) for g in ("seen", "unseen", "overall")},
+        "floors": {
+            "box_centre": {g: fig(g, CENTRE) for g in ("seen", "unseen", "overall")},
+            "random_in_box": {g: fig(g, RANDOM) for g in ("seen", "unseen", "overall")},
+        },
+        "top_k": {str(k): {g: fig(g, f"robo-abc k={k}") for g in ("seen", "unseen", "overall")}
+                  for k in res["config"]["top_k"]},
+        "per_category": {c: {"seen": d["seen"], "sr": d[main_m]["sr"], "centre_sr": d[CENTRE]["sr"]}
+                         for c, d in res["per_category"].items()},
+        "diagnostics": res["diagnostics"],
+        "unseen_chosen_categories": res["unseen_chosen_categories"],
+        "latency_s": {
+            "p50": lat["total"]["p50_s"], "p95": lat["total"]["p95_s"],
+            "retrieval_p50": lat["retrieval"]["p50_s"], "retrieval_p95": lat["retrieval"]["p95_s"],
+            "correspondence_p50": lat["correspondence"]["p50_s"],
+            "correspondence_p95": lat["correspondence"]["p95_s"],
+            "crop_embed_p50": lat["crop_embed"]["p50_s"], "crop_embed_p95": lat["crop_embed"]["p95_s"],
+        },
+        "timings_s": timings,
+        "n_images": res["n_images"],
+        "n_skipped": res["n_skipped"],
+        "goals": GOALS,
+    }
+    cen = result["floors"]["box_centre"]
+    ratio = {g: (result[g]["sr"] / cen[g]["sr"] if cen[g]["sr"] else float("inf")) for g in ("seen", "unseen")}
+    result["ratio_to_box_centre"] = ratio
+    result["goals_met"] = {
+        "sr_seen": result["seen"]["sr"] >= GOALS["sr_seen"],
+        "sr_unseen": result["unseen"]["sr"] >= GOALS["sr_unseen"],
+        "seen_vs_centre": ratio["seen"] >= GOALS["floor_ratio"],
+        "unseen_vs_centre": ratio["unseen"] >= GOALS["floor_ratio"],
+        "query_p50": lat["total"]["p50_s"] <= GOALS["query_p50_s"],
+    }
+    name = "affordance" + ("_quick" if args.quick else "")
+    (out / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / f"{name}.md").write_text(markdown(result))
+    print((out / f"{name}.md").read_text())
+    return 0
+
+
+def markdown(r: dict) -> str:
+    f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    rows = [
+        "# Affordance benchmark (synthetic data, weight-free defaults)",
+        "",
+        f"Memory: {r['memory']['records']} records from {r['params']['clips_per_category']} synthetic clip(s) "
+        f"per seen category; evaluation: {r['n_images']} synthetic AGD20K-layout scenes "
+        f"({r['params']['scenes_per_category']} per category). Encoder `{r['encoder_id']}`, correspondence "
+        f"`{r['backend_id']}`. Floors computed in the same run.",
+        "",
+        "| method | seen SR | seen NSS | seen DTM | unseen SR | unseen NSS | unseen DTM | all SR |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for label, d in ((r["method"], r), ("box centre", r["floors"]["box_centre"]),
+                     ("random in box", r["floors"]["random_in_box"])):
+        rows.append(f"| {label} | {f(d['seen']['sr'])} | {f(d['seen']['nss'])} | {f(d['seen']['dtm'])} | "
+                    f"{f(d['unseen']['sr'])} | {f(d['unseen']['nss'])} | {f(d['unseen']['dtm'])} | "
+                    f"{f(d['overall']['sr'])} |")
+    rows += ["", "Top-k ablation (SR seen / unseen / all):", ""]
+    for k, d in r["top_k"].items():
+        rows.append(f"- k={k}: {f(d['seen']['sr'])} / {f(d['unseen']['sr'])} / {f(d['overall']['sr'])}")
+    lat = r["latency_s"]
+    rows += [
+        "",
+        f"Query latency per image: p50 {f(lat['p50'])} s, p95 {f(lat['p95'])} s "
+        f"(retrieval p50 {f(lat['retrieval_p50'])} s, correspondence p50 {f(lat['correspondence_p50'])} s, "
+        f"crop+embed p50 {f(lat['crop_embed_p50'])} s).",
+        "",
+        f"Ratio to the box-centre floor: seen {r['ratio_to_box_centre']['seen']:.2f}x, "
+        f"unseen {r['ratio_to_box_centre']['unseen']:.2f}x.",
+        "",
+        "Goals: " + ", ".join(f"{k} {'met' if v else 'MISSED'}" for k, v in r["goals_met"].items()),
+        "",
+        "Where it loses (SR of the chosen point; had the best retrieved memory been chosen; mean over the "
+        "retrieved; the first retrieved; share answered from the own category):",
+        "",
+    ]
+    for g, d in r["diagnostics"].items():
+        rows.append(f"- {g}: chosen {f(d['sr_chosen'])}, best retrieved {f(d['sr_any_retrieved'])}, "
+                    f"mean retrieved {f(d['sr_mean_retrieved'])}, first {f(d['sr_first_retrieved'])}, "
+                    f"own category {f(d['chosen_same_category'])}")
+    rows += ["", "Full report with per-category tables and plots: [affordance/report.md](affordance/report.md)", ""]
+    return "\n".join(rows)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""Correspondence quality and speed of the weight-free default backend, against
+trivial baselines in the same run, on synthetic object crops with ground truth.
+
+Two tasks (objects from ``runtime.correspondence.synthetic``):
+
+- ``warp``: a crop and the same crop under a random similarity (quarter-turn
+  multiple plus +-10 deg, scale 0.7-1.4, flip half the time). 5 points within
+  4 px of the handle's contact point are mapped; error is the distance to the
+  warped truth over the target's long side (PCK at 5% and 10%).
+- ``cross``: a crop of one instance mapped onto another instance (other shape
+  parameters, colours, pose) of the same category, and onto other categories
+  with a long handle (pan, knife, hammer). Hit = the mean mapped point lies on
+  the target's handle (dilated by 2 px).
+
+Methods: ``default`` (8 variants), ``default-rot0`` (no variants),
+``default-canonical`` (both objects turned to their major axis first),
+``default-appearance`` (DAISY on the grey image only, 8 variants), and the
+trivial ``relative-position`` baseline (the same fraction of the crop box) and
+``crop-centre``. Speed: ms per map of 5 points x 8 variants, p50 over the runs.
+
+    python benchmarks/correspondence.py [--pairs 40] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from common import machine, pct, write_results  # noqa: E402
+
+from runtime.correspondence import get_backend  # noqa: E402
+from runtime.correspondence.default import DefaultConfig  # noqa: E402
+from runtime.correspondence.synthetic import apply_affine, points_near, render_object, warp_pair  # noqa: E402
+
+LONG_HANDLED = ("pan", "knife", "hammer")
+
+
+def relative_position(src, pts, tgt):
+    hs, ws = src.shape[:2]
+    ht, wt = tgt.shape[:2]
+    p = np.asarray(pts, np.float64)
+    return np.stack([(p[:, 0] + 0.5) / ws * wt - 0.5, (p[:, 1] + 0.5) / hs * ht - 0.5], axis=1)
+
+
+def crop_centre(src, pts, tgt):
+    ht, wt = tgt.shape[:2]
+    return np.tile([[(wt - 1) / 2, (ht - 1) / 2]], (len(pts), 1))
+
+
+def methods():
+    base = DefaultConfig()
+    backends = {
+        "default": get_backend("default"),
+        "default-rot0": get_backend("default", config=replace(base, variants=("rot0",))),
+        "default-canonical": get_backend("default", config=replace(base, canonical_orientation=True)),
+        "default-appearance": get_backend(
+            "default", config=replace(base, w_shape=0.0, w_thinness=0.0, w_position=0.0, w_foreground=0.0, w_colour=0.0)
+        ),
+    }
+    out = {k: (lambda s, p, t, _b=b: _b.map_points(s, p, t).target_points) for k, b in backends.items()}
+    out["relative-position"] = relative_position
+    out["crop-centre"] = crop_centre
+    return out
+
+
+def warp_task(n_pairs: int, meths, times):
+    cats = ("mug", "pan", "knife", "hammer")
+    errs = {k: [] for k in meths}
+    for i in range(n_pairs):
+        obj = render_object(cats[i % len(cats)], seed=1000 + i)
+        pts = points_near(obj.contact, 5, 4.0, seed=i, shape=obj.rgb.shape)
+        tgt, M = warp_pair(obj, seed=2000 + i)
+        truth = apply_affine(M, pts)
+        long_side = max(tgt.shape[:2])
+        for k, f in meths.items():
+            t0 = time.perf_counter()
+            got = f(obj.rgb, pts, tgt)
+            if k == "default":
+                times.append(time.perf_counter() - t0)
+            errs[k].append(float(np.linalg.norm(np.asarray(got) - truth, axis=1).mean() / long_side))
+    return {
+        k: {
+            "mean_err_frac": float(np.mean(v)),
+            "median_err_frac": float(np.median(v)),
+            "pck@0.05": float(np.mean(np.asarray(v) <= 0.05)),
+            "pck@0.10": float(np.mean(np.asarray(v) <= 0.10)),
+        }
+        for k, v in errs.items()
+    }
+
+
+def _hit(mask: np.ndarray, pts: np.ndarray) -> bool:
+    import cv2
+
+    m = cv2.dilate(mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    x, y = np.asarray(pts, np.float64).mean(axis=0)
+    xi, yi = int(round(x)), int(round(y))
+    return bool(0 <= yi < m.shape[0] and 0 <= xi < m.shape[1] and m[yi, xi])
+
+
+def cross_task(n_pairs: int, meths):
+    res = {}
+    for kind in ("same-category", "cross-category"):
+        hits = {k: [] for k in meths}
+        for i in range(n_pairs):
+            if kind == "same-category":
+                c = ("mug", "pan", "knife", "hammer")[i % 4]
+                cs, ct = c, c
+            else:
+                cs = LONG_HANDLED[i % 3]
+                ct = LONG_HANDLED[(i + 1 + (i // 3) % 2) % 3]
+            src = render_object(cs, seed=3000 + i)
+            tgt = render_object(ct, seed=4000 + i)
+            pts = points_near(src.contact, 5, 4.0, seed=i, shape=src.rgb.shape)
+            for k, f in meths.items():
+                hits[k].append(_hit(tgt.handle_mask, f(src.rgb, pts, tgt.rgb)))
+        res[kind] = {k: float(np.mean(v)) for k, v in hits.items()}
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--pairs", type=int, default=40, help="pairs per task")
+    ap.add_argument("--quick", action="store_true", help="8 pairs per task (smoke run)")
+    args = ap.parse_args(argv)
+    n = 8 if args.quick else args.pairs
+    meths = methods()
+    times: list[float] = []
+    warp = warp_task(n, meths, times)
+    cross = cross_task(n, meths)
+    payload = {
+        "machine": machine(),
+        "pairs_per_task": n,
+        "backend_id": get_backend("default").id,
+        "warp": warp,
+        "cross": cross,
+        "default_ms_per_map_p50": pct([t * 1000 for t in times], 50),
+        "default_ms_per_map_p90": pct([t * 1000 for t in times], 90),
+    }
+    lines = [
+        "# Correspondence benchmark (synthetic crops)",
+        "",
+        f"Machine: {payload['machine']}; {n} pairs per task; backend `{payload['backend_id']}`.",
+        f"Default backend, 5 points x 8 variants: p50 {payload['default_ms_per_map_p50']:.1f} ms, "
+        f"p90 {payload['default_ms_per_map_p90']:.1f} ms per map.",
+        "",
+        "## Warped pairs (same crop, rotation/scale/flip): error / target long side",
+        "",
+        "| method | mean | median | PCK@0.05 | PCK@0.10 |",
+        "|---|---|---|---|---|",
+    ]
+    for k, v in warp.items():
+        lines.append(f"| {k} | {v['mean_err_frac']:.3f} | {v['median_err_frac']:.3f} | {v['pck@0.05']:.2f} | "
+                     f"{v['pck@0.10']:.2f} |")
+    lines += ["", "## Other instances: mean mapped point on the target's handle (hit rate)", "",
+              "| method | same category | cross category (pan/knife/hammer) |", "|---|---|---|"]
+    for k in meths:
+        lines.append(f"| {k} | {cross['same-category'][k]:.2f} | {cross['cross-category'][k]:.2f} |")
+    lines += ["", "Synthetic flat-shaded parts on textured backgrounds: a test of the method's geometry, not a",
+              "stand-in for real egocentric crops (where DIFT features are the paper's choice)."]
+    path = write_results("correspondence", payload, "\n".join(lines))
+    print("\n".join(lines))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

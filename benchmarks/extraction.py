@@ -1,0 +1,257 @@
+"""Extraction benchmark: how often the memory builder puts the contact point on the part people hold.
+
+Synthetic clips of at least 8 categories (``abc_memory.synth.clips``) carry ground
+truth: contact events and per-frame affordance masks. Every clip is built three
+times: with ground-truth detections as JSON Lines (``jsonl``) and as an EPIC HOA
+pickle (``hoa``), and with the built-in detector (``builtin``). Figures:
+
+* ``hit_rate``: accepted records whose mean point lies in the affordance mask of F_c
+  (crop coordinates mapped back with ``crop_box``);
+* ``points_in_mask``: records whose 5 points all lie in the mask (and, as
+  ``point_fraction``, the share of single points that do);
+* ``yield``: accepted records / ground-truth contact events;
+* throughput: seconds per clip for the build with precomputed detections against a
+  plain decode of the same clip in the same run (``ratio``; the baseline is the
+  decode, so machine noise cancels).
+
+Writes ``benchmarks/results/extraction.json`` and ``.md``; clips go to
+``benchmarks/work/extraction/`` (git-ignored). Run:
+``python benchmarks/extraction.py [--per-category 4] [--seed 0]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+DEFAULT_CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan"]
+GOALS = {
+    "precomputed": {"hit_rate": 0.95, "yield": 0.95},
+    "builtin": {"hit_rate": 0.85, "yield": 0.85},
+    "time_ratio_max": 2.0,
+}
+
+
+def _mask_at(mask: np.ndarray, x: float, y: float) -> bool:
+    h, w = mask.shape[:2]
+    xi, yi = int(np.floor(x)), int(np.floor(y))
+    return 0 <= xi < w and 0 <= yi < h and bool(mask[yi, xi])
+
+
+def score_records(records: list[dict], gt) -> dict:
+    """Hits of one clip's records against its ground truth (``load_clip_gt`` object)."""
+    hits = all_in = pts_in = pts = 0
+    for r in records:
+        mask = np.asarray(gt.affordance_mask(r["frame_clear"])).astype(bool)
+        ox, oy = r["crop_box"][0], r["crop_box"][1]
+        mx, my = r["contact_mean"]
+        hits += _mask_at(mask, mx + ox, my + oy)
+        inside = [_mask_at(mask, x + ox, y + oy) for x, y in r["contact_points"]]
+        all_in += all(inside)
+        pts_in += sum(inside)
+        pts += len(inside)
+    return {"records": len(records), "hits": hits, "all_points_in": all_in, "points_in": pts_in, "points": pts}
+
+
+def plain_decode(path: Path) -> float:
+    """Seconds to decode every frame of ``path`` into memory (the throughput baseline)."""
+    from abc_memory.sources import open_source
+
+    t = time.perf_counter()
+    with open_source(path) as src:
+        frames = [bgr for _, _, bgr in src]
+    assert frames
+    return time.perf_counter() - t
+
+
+def summarise(rows: list[dict], gt_events: int) -> dict:
+    rec = sum(r["records"] for r in rows)
+    hits = sum(r["hits"] for r in rows)
+    all_in = sum(r["all_points_in"] for r in rows)
+    pin, pts = sum(r["points_in"] for r in rows), sum(r["points"] for r in rows)
+    return {
+        "records": rec,
+        "gt_events": gt_events,
+        "hit_rate": round(hits / rec, 4) if rec else 0.0,
+        "points_in_mask": round(all_in / rec, 4) if rec else 0.0,
+        "point_fraction": round(pin / pts, 4) if pts else 0.0,
+        "yield": round(rec / gt_events, 4) if gt_events else 0.0,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--categories", nargs="+", default=DEFAULT_CATEGORIES)
+    ap.add_argument("--per-category", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--work", type=Path, default=ROOT / "benchmarks" / "work" / "extraction")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    ap.add_argument("--detectors", nargs="+", default=["jsonl", "hoa", "builtin"])
+    ap.add_argument("--name", default="extraction")
+    ap.add_argument("--sheets", action="store_true", help="also write a contact sheet per category (work folder)")
+    args = ap.parse_args(argv)
+
+    from abc_memory.synth.clips import generate_clips
+    from abc_memory.synth.gt import load_clip_gt
+
+    from abc_memory.build import BuildConfig, build_clip, config_hash, resolve_sources
+    from abc_memory.encoders import get_encoder
+
+    clips_root = args.work / f"clips-seed{args.seed}-n{args.per_category}"
+    if not clips_root.exists() or not any(clips_root.rglob("gt.json")):
+        t = time.perf_counter()
+        generate_clips(clips_root, args.categories, args.per_category, args.seed)
+        print(f"generated clips in {time.perf_counter() - t:.1f} s -> {clips_root}")
+    specs = [s for s in resolve_sources([clips_root]) if s.gt_category() in set(args.categories)]
+    encoder = get_encoder("default")
+    config = BuildConfig(seed=args.seed)
+
+    per_det: dict[str, list[dict]] = defaultdict(list)
+    per_det_cat: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    reasons: dict[str, Counter] = defaultdict(Counter)
+    build_s: dict[str, list[float]] = defaultdict(list)
+    stage_s: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    decode_s: list[float] = []
+    gt_events_total = 0
+    gt_events_cat: Counter = Counter()
+    sheets: dict[str, list] = defaultdict(list)
+    # warm-up: imports and first-call costs are not per-clip costs
+    build_clip(specs[0], specs[0].gt_category(), detector="jsonl", encoder=encoder, config=config)
+    for i, spec in enumerate(specs):
+        cat = spec.gt_category()
+        gt_json = json.loads((spec.clip_dir / "gt.json").read_text())
+        n_ev = len(gt_json.get("contact_events", []))
+        gt_events_total += n_ev
+        gt_events_cat[cat] += n_ev
+        gt = load_clip_gt(spec.clip_dir)
+        decode_s.append(plain_decode(spec.path))
+        for det in args.detectors:
+            t = time.perf_counter()
+            res = build_clip(spec, cat, detector=det, encoder=encoder, config=config)
+            build_s[det].append(time.perf_counter() - t)
+            for k, v in res.timings.items():
+                stage_s[det][k].append(v)
+            row = score_records(res.records, gt)
+            per_det[det].append(row)
+            per_det_cat[det][cat].append(row)
+            reasons[det].update(f"{r['stage']}:{r['reason']}" for r in res.rejects)
+            if args.sheets and det == "jsonl":
+                sheets[cat].extend(res.records)
+        print(f"[{i + 1}/{len(specs)}] {cat} {spec.clip_dir.name}: "
+              + ", ".join(f"{d} {per_det[d][-1]['hits']}/{per_det[d][-1]['records']}/{n_ev}" for d in args.detectors))
+
+    results: dict = {
+        "benchmark": "extraction",
+        "clips": len(specs),
+        "categories": sorted({s.gt_category() for s in specs}),
+        "per_category": args.per_category,
+        "seed": args.seed,
+        "gt_events": gt_events_total,
+        "encoder_id": encoder.id,
+        "config_hash": config_hash(config),
+        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+        "detectors": {},
+    }
+    for det in args.detectors:
+        d = summarise(per_det[det], gt_events_total)
+        d["by_category"] = {c: summarise(rows, gt_events_cat[c]) for c, rows in sorted(per_det_cat[det].items())}
+        d["rejects"] = dict(reasons[det].most_common())
+        d["seconds_per_clip"] = round(statistics.mean(build_s[det]), 4)
+        d["stage_seconds_per_clip"] = {k: round(statistics.mean(v), 4) for k, v in stage_s[det].items()}
+        results["detectors"][det] = d
+    dec = statistics.mean(decode_s)
+    pre = [d for d in ("jsonl", "hoa") if d in args.detectors]
+    thr = {"decode_seconds_per_clip": round(dec, 4)}
+    for det in args.detectors:
+        thr[f"{det}_seconds_per_clip"] = results["detectors"][det]["seconds_per_clip"]
+        thr[f"{det}_ratio"] = round(results["detectors"][det]["seconds_per_clip"] / dec, 3)
+        emb = results["detectors"][det]["stage_seconds_per_clip"].get("embed", 0.0)
+        thr[f"{det}_ratio_without_embedding"] = round((results["detectors"][det]["seconds_per_clip"] - emb) / dec, 3)
+    if pre:
+        thr["ratio"] = max(thr[f"{d}_ratio"] for d in pre)
+    results["throughput"] = thr
+    goals = {}
+    for det in args.detectors:
+        g = GOALS["builtin" if det == "builtin" else "precomputed"]
+        r = results["detectors"][det]
+        goals[det] = {k: {"goal": v, "got": r[k], "met": r[k] >= v} for k, v in g.items()}
+    if pre:
+        goals["time_ratio"] = {"goal": GOALS["time_ratio_max"], "got": thr["ratio"],
+                               "met": thr["ratio"] <= GOALS["time_ratio_max"]}
+    results["goals"] = goals
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"{args.name}.json").write_text(json.dumps(results, indent=2) + "\n")
+    (args.out / f"{args.name}.md").write_text(render_md(results))
+    print((args.out / f"{args.name}.md").read_text())
+    if args.sheets:
+        write_sheets(sheets, args.work / "sheets")
+    return 0
+
+
+def write_sheets(sheets: dict, folder: Path) -> None:
+    import cv2
+
+    from abc_memory.viz import contact_sheet, record_tile, save_png
+
+    for cat, recs in sheets.items():
+        tiles = []
+        for r in recs[:24]:
+            crop = cv2.imdecode(np.frombuffer(r["crop"], np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+            tiles.append(record_tile(r, crop, size=160))
+        if tiles:
+            save_png(folder / f"{cat}.png", contact_sheet(tiles, cols=6, title=f"{cat} (jsonl detections)"))
+
+
+def render_md(r: dict) -> str:
+    lines = [
+        "# Extraction benchmark",
+        "",
+        f"{r['clips']} synthetic clips, {len(r['categories'])} categories ({', '.join(r['categories'])}), "
+        f"{r['gt_events']} ground-truth contact events, seed {r['seed']}, encoder `{r['encoder_id']}`.",
+        "",
+        "| detector | records | hit_rate | points_in_mask | point_fraction | yield | s/clip |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for det, d in r["detectors"].items():
+        lines.append(f"| {det} | {d['records']} | {d['hit_rate']:.3f} | {d['points_in_mask']:.3f} | "
+                     f"{d['point_fraction']:.3f} | {d['yield']:.3f} | {d['seconds_per_clip']:.3f} |")
+    t = r["throughput"]
+    lines += ["", f"Plain decode: {t['decode_seconds_per_clip']:.3f} s/clip (baseline, same run)."]
+    for det in r["detectors"]:
+        lines.append(f"- `{det}` build / decode = {t[f'{det}_ratio']:.2f} "
+                     f"(without the embedding: {t[f'{det}_ratio_without_embedding']:.2f})")
+    lines += ["", "## Goals", ""]
+    for k, g in r["goals"].items():
+        if "goal" in g:
+            lines.append(f"- {k}: {g['got']} (goal <= {g['goal']}) {'met' if g['met'] else 'NOT met'}")
+        else:
+            for m, v in g.items():
+                lines.append(f"- {k} {m}: {v['got']} (goal >= {v['goal']}) {'met' if v['met'] else 'NOT met'}")
+    lines += ["", "## Rejects", ""]
+    for det, d in r["detectors"].items():
+        rej = ", ".join(f"{k} x{v}" for k, v in d["rejects"].items()) or "none"
+        lines.append(f"- {det}: {rej}")
+    lines += ["", "## By category (hit_rate / yield)", "", "| category | " + " | ".join(r["detectors"]) + " |",
+              "| --- |" + " --- |" * len(r["detectors"])]
+    for cat in r["categories"]:
+        cells = []
+        for d in r["detectors"].values():
+            c = d["by_category"].get(cat, {"hit_rate": 0, "yield": 0})
+            cells.append(f"{c['hit_rate']:.2f} / {c['yield']:.2f}")
+        lines.append(f"| {cat} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

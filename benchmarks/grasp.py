@@ -1,0 +1,203 @@
+"""Closed-loop grasp benchmark: memory from synthetic clips of the seen categories, then
+query -> grasp -> simulated Franka on synthetic robot-view scenes of every category.
+
+Two point sources on the same scenes, so the loss from the query is visible:
+- ``query``: Robo-ABC's contact point from the affordance memory (weight-free defaults);
+- ``ground_truth``: the affordance mask's centroid (snapped onto the mask), the baseline.
+
+Writes ``benchmarks/results/grasp.json`` and ``grasp.md``: lift_success and affordance_hit
+(overall, seen, unseen, per category) for both sources, and latency p50/p95 of the whole
+grasp query (affordance query + grasp planning) and of each stage.
+
+    python benchmarks/grasp.py            # 5 scenes per category
+    python benchmarks/grasp.py --quick    # 2 scenes per category, fewer clips
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _rate(rows, key):
+    return round(sum(bool(r[key]) for r in rows) / len(rows), 4) if rows else None
+
+
+def summarise(rows: list[dict], seen_cats: set[str]) -> dict:
+    cats = sorted({r["category"] for r in rows})
+    out = {}
+    for key in ("lift_success", "affordance_hit"):
+        out[key] = {
+            "overall": _rate(rows, key),
+            "seen": _rate([r for r in rows if r["category"] in seen_cats], key),
+            "unseen": _rate([r for r in rows if r["category"] not in seen_cats], key),
+            "per_category": {c: _rate([r for r in rows if r["category"] == c], key) for c in cats},
+        }
+    out["no_grasp"] = sum(r["grasp"] is None or r["grasp"].get("grasp") is None for r in rows)
+    out["scenes"] = len(rows)
+    return out
+
+
+def latency(rows: list[dict]) -> dict:
+    import numpy as np
+
+    stages = sorted({k for r in rows for k in r["timings_s"]})
+    out = {}
+    for s in stages:
+        v = np.array([r["timings_s"][s] for r in rows if s in r["timings_s"]])
+        out[s] = {"p50": round(float(np.percentile(v, 50)), 4), "p95": round(float(np.percentile(v, 95)), 4),
+                  "n": len(v)}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="2 scenes per category and fewer memory clips")
+    ap.add_argument("--per-category", type=int, default=None, help="scenes per category (default 5, quick 2)")
+    ap.add_argument("--clips-per-category", type=int, default=None, help="memory clips per seen category (6, quick 3)")
+    ap.add_argument("--categories", default=None, help="comma-separated subset of categories")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--work", default=str(ROOT / "benchmarks" / "work" / "grasp"))
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    ap.add_argument("--name", default="grasp")
+    ap.add_argument("--videos", type=int, default=0, help="record this many videos per point source")
+    args = ap.parse_args(argv)
+
+    from rich.console import Console
+
+    from abc_memory.build import build
+    from abc_memory.store import MemoryStore
+    from abc_memory.synth.clips import generate_clips
+    from abc_memory.synth.objects import ALL_CATEGORIES, SEEN_CATEGORIES
+    from abc_memory.synth.scenes import generate_scenes
+    from runtime.grasp.pipeline import PipelineConfig, ScenePipeline
+
+    con = Console()
+    per = args.per_category or (2 if args.quick else 5)
+    clips_per = args.clips_per_category or (3 if args.quick else 6)
+    cats = args.categories.split(",") if args.categories else list(ALL_CATEGORIES)
+    work = Path(args.work) / ("quick" if args.quick else "full")
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+
+    store_dir = work / "store"
+    if not (store_dir / "meta" / "info.json").exists():
+        con.print(f"[bold]memory[/]: {clips_per} clips x {len(SEEN_CATEGORIES)} seen categories")
+        clips = generate_clips(work / "clips", list(SEEN_CATEGORIES), clips_per, args.seed, formats=("mp4",))
+        del clips
+        build([work / "clips"], store_dir, labels="auto", detector="hoa", progress=False)
+    store = MemoryStore.open(store_dir, readonly=True)
+    con.print(f"store: {store.count()} memories in {len(store.categories())} categories")
+    scenes_dir = work / "scenes"
+    if not (scenes_dir / "index.json").exists():
+        con.print(f"[bold]scenes[/]: {per} x {len(cats)} categories")
+        generate_scenes(scenes_dir, cats, per, args.seed + 1)
+    index = json.loads((scenes_dir / "index.json").read_text())
+    scenes = [scenes_dir / e["path"] for e in index["scenes"] if e["category"] in cats]
+    t_setup = time.perf_counter() - t0
+
+    pipe = ScenePipeline(store, PipelineConfig())
+    seen_cats = set(store.categories())
+    rows = {"query": [], "ground_truth": []}
+    vids = work / "videos"
+    vids.mkdir(exist_ok=True)
+    for i, sd in enumerate(scenes):
+        for src in ("query", "ground_truth"):
+            video = vids / f"{sd.name}_{src}.mp4" if len(rows[src]) < args.videos else None
+            frame = vids / f"{sd.name}_{src}.png" if video is not None else None
+            try:
+                out = pipe.run(sd, video_path=video, frame_path=frame, point_source=src)
+                d = out.to_json()
+            except Exception as exc:  # a benchmark records failures instead of stopping
+                d = {"scene": str(sd), "category": sd.parent.name, "lift_success": False, "affordance_hit": False,
+                     "grasp": None, "timings_s": {}, "reason": f"{type(exc).__name__}: {exc}", "seen": None}
+            d.pop("answer", None)
+            rows[src].append(d)
+        q, g = rows["query"][-1], rows["ground_truth"][-1]
+        con.print(f"[{i + 1}/{len(scenes)}] {sd.name}: query lift={q['lift_success']} hit={q['affordance_hit']} | "
+                  f"gt lift={g['lift_success']} hit={g['affordance_hit']}  {q.get('reason') or ''}")
+
+    res = {
+        "benchmark": "grasp",
+        "quick": bool(args.quick),
+        "scenes_per_category": per,
+        "memory": {"clips_per_category": clips_per, "records": store.count(), "categories": store.categories(),
+                   "encoder_id": store.info.encoder_id},
+        "backends": {"encoder": store.info.encoder_id, "correspondence": getattr(pipe.query.backend, "id", "default"),
+                     "grasp_candidates": "built-in antipodal sampler", "simulator": "pybullet DIRECT, Franka Panda"},
+        "seen_categories": sorted(seen_cats),
+        "query": summarise(rows["query"], seen_cats),
+        "ground_truth_baseline": summarise(rows["ground_truth"], seen_cats),
+        "latency_s": latency(rows["query"]),
+        "latency_ground_truth_s": latency(rows["ground_truth"]),
+        "goals": {"lift_success_overall": 0.85, "affordance_hit_seen": 0.70, "affordance_hit_unseen": 0.50,
+                  "grasp_query_p50_s": 2.0},
+        "setup_s": round(t_setup, 1),
+        "total_s": round(time.perf_counter() - t0, 1),
+        "machine": {"python": platform.python_version(), "platform": platform.platform()},
+        "scenes": rows,
+    }
+    # the headline numbers at the top level, as the issue names them
+    res["lift_success"] = res["query"]["lift_success"]
+    res["affordance_hit"] = res["query"]["affordance_hit"]
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / f"{args.name}.json").write_text(json.dumps(res, indent=2))
+    (out_dir / f"{args.name}.md").write_text(markdown(res))
+    con.print(markdown(res))
+    return 0
+
+
+def markdown(r: dict) -> str:
+    q, b, lat = r["query"], r["ground_truth_baseline"], r["latency_s"]
+
+    def f(v):
+        return "-" if v is None else f"{v:.2f}"
+
+    lines = [
+        f"# Grasp benchmark{' (quick)' if r['quick'] else ''}",
+        "",
+        f"{r['query']['scenes']} synthetic scenes ({r['scenes_per_category']} per category); memory of "
+        f"{r['memory']['records']} records from {r['memory']['clips_per_category']} clips per seen category; "
+        f"encoder `{r['backends']['encoder']}`, correspondence `{r['backends']['correspondence']}` "
+        "(weight-free defaults); PyBullet Franka Panda.",
+        "",
+        "| metric | query (Robo-ABC) | ground-truth point | goal |",
+        "| --- | --- | --- | --- |",
+        f"| lift success, overall | {f(q['lift_success']['overall'])} | {f(b['lift_success']['overall'])} | >= 0.85 |",
+        f"| lift success, seen | {f(q['lift_success']['seen'])} | {f(b['lift_success']['seen'])} | |",
+        f"| lift success, unseen | {f(q['lift_success']['unseen'])} | {f(b['lift_success']['unseen'])} | |",
+        f"| affordance hit, overall | {f(q['affordance_hit']['overall'])} | {f(b['affordance_hit']['overall'])} | |",
+        f"| affordance hit, seen | {f(q['affordance_hit']['seen'])} | {f(b['affordance_hit']['seen'])} | >= 0.70 |",
+        f"| affordance hit, unseen | {f(q['affordance_hit']['unseen'])} | {f(b['affordance_hit']['unseen'])} | >= 0.50 |",
+        f"| no feasible grasp (scenes) | {q['no_grasp']} | {b['no_grasp']} | |",
+        "",
+        "Per category (lift / hit; query vs ground truth):",
+        "",
+        "| category | seen | query lift | query hit | gt lift | gt hit |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for c in q["lift_success"]["per_category"]:
+        lines.append(
+            f"| {c} | {'yes' if c in r['seen_categories'] else 'no'} | {f(q['lift_success']['per_category'][c])} | "
+            f"{f(q['affordance_hit']['per_category'][c])} | {f(b['lift_success']['per_category'].get(c))} | "
+            f"{f(b['affordance_hit']['per_category'].get(c))} |"
+        )
+    lines += ["", "Latency of the grasp query (s; `grasp_query_total` = affordance query + grasp planning):", "",
+              "| stage | p50 | p95 |", "| --- | --- | --- |"]
+    for s, v in lat.items():
+        lines.append(f"| {s} | {v['p50']:.3f} | {v['p95']:.3f} |")
+    lines += ["", f"Total run {r['total_s']:.0f} s (setup {r['setup_s']:.0f} s). Drawers and doors are scored by a "
+              "real close-and-pull (the handle must move >= 3 cm with both fingers on it), reported as lift success."]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,478 @@
+"""Prefect flows that build affordance memory: one task per video, cached by content.
+
+Why it is shaped like this:
+
+* **One task per video**, a plain function with explicit inputs
+  (:func:`build_video`), so Prefect can cache, retry and parallelise it, and a
+  plain loop can call it too (the benchmark's baseline).
+* **Cache key = what the memory depends on**: the video's content hash (and its
+  detections file's), the build config hash, the code version
+  (``PIPELINE_VERSION``), the encoder id, the detector and the category
+  (:func:`video_cache_key`). Results persist in ``<store>/.prefect-results``, so
+  the cache belongs to the store: a second run over the same inbox runs no task,
+  a changed video always runs.
+* **Commit when the task ends**: a task builds one video and commits its records,
+  rejects and source row in one store transaction (``commit_clip``). A run killed
+  midway leaves every finished video stored and none half-written. If a run is
+  killed after a commit but before Prefect persisted the task's result, the next
+  run's task finds the build in the store's ``sources`` table and does nothing
+  (status ``in-store``).
+* **Retries for I/O only**: an ``OSError`` (disk, NFS, lock trouble) is retried
+  with exponential backoff; bad input is never retried, it is a reject with its
+  reason, recorded in the store's ``rejects`` table (and cached like any result:
+  an unchanged bad video is not looked at again).
+* **Runner chosen per run** (threads, processes, Dask): the flow opens the task
+  runner itself from its parameters, so a scheduled deployment can pick it too.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass, fields, replace
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from prefect import flow, task
+
+from abc_memory.errors import InputError, UserError
+
+RUNNERS = ("threads", "processes", "dask")
+DETECTORS = ("builtin", "jsonl", "hoa")
+RESULTS_DIR = ".prefect-results"
+
+
+@dataclass(frozen=True)
+class FlowConfig:
+    """How the flows run (not the method: that is ``abc_memory.build.BuildConfig``)."""
+
+    workers: int = 2  # parallel tasks (threads/processes) or Dask LocalCluster workers
+    dask_threads_per_worker: int = 1
+    retries: int = 3  # retries of a task that failed with OSError
+    retry_backoff_s: float = 2.0  # first retry delay; doubles each retry
+    settle_seconds: float = 0.0  # skip inbox entries modified more recently than this (still being copied)
+    results_dir: str = RESULTS_DIR  # Prefect result/cache storage, inside the store root
+
+
+# ---------------------------------------------------------------- finding videos
+def _hidden(p: Path) -> bool:
+    return p.name.startswith((".", "_")) or p.name.endswith((".part", ".tmp", ".crdownload"))
+
+
+def _newest_mtime(p: Path) -> float:
+    if p.is_file():
+        return p.stat().st_mtime
+    return max([p.stat().st_mtime] + [q.stat().st_mtime for q in p.rglob("*") if q.is_file()])
+
+
+def job(spec, category: str) -> dict:
+    """A task's input for one clip (``abc_memory.build.SourceSpec``): plain strings, JSON- and pickle-friendly."""
+    return {"path": str(spec.path), "category": validate_category(category),
+            "clip_dir": str(spec.clip_dir) if spec.clip_dir is not None else None}
+
+
+def discover_inbox(inbox: str | Path, *, settle_seconds: float = 0.0, now: float | None = None) -> list[dict]:
+    """Videos of an inbox laid out as ``<inbox>/<category>/<video>``, sorted; hidden entries are skipped.
+
+    A ``<video>`` is whatever ``abc_memory.build.resolve_sources`` accepts: a video
+    or MCAP file, an EPIC frame folder, a synthetic clip folder (video plus its
+    detections sidecar), or folders of those. Entries modified less than
+    ``settle_seconds`` ago are left for the next run (a copy still in progress).
+    """
+    from abc_memory.build import resolve_sources
+    from abc_memory.sources import VIDEO_EXTENSIONS
+
+    media = tuple(VIDEO_EXTENSIONS) + (".mcap",)
+    inbox = Path(inbox)
+    if not inbox.is_dir():
+        raise InputError(f"inbox {inbox} is not a folder (expected <inbox>/<category>/<video>)")
+    now = time.time() if now is None else now
+    jobs = []
+    for cat_dir in sorted(p for p in inbox.iterdir() if p.is_dir() and not _hidden(p)):
+        entries = [p for p in sorted(cat_dir.iterdir()) if not _hidden(p)]
+        if settle_seconds:
+            entries = [p for p in entries if now - _newest_mtime(p) >= settle_seconds]
+        for entry in entries:
+            if entry.is_file() and entry.suffix.lower() not in media:
+                continue  # a README, a labels file, a detections sidecar...
+            try:
+                specs = resolve_sources([entry])
+            except UserError:
+                continue  # a folder with no media inside
+            jobs.extend(job(s, cat_dir.name) for s in specs if not _hidden(s.path))
+    return sorted(jobs, key=lambda j: (j["category"], j["path"]))
+
+
+def jobs_from_paths(paths: list[str | Path], category: str) -> list[dict]:
+    """Videos named on a command line: video files, frame folders, clip folders, or folders of those."""
+    from abc_memory.build import resolve_sources
+
+    return [job(s, category) for s in resolve_sources(paths)]
+
+
+# ---------------------------------------------------------------- hashing and caching
+def _source_hash(path: str) -> str:
+    """As ``abc_memory.build`` hashes a source: the source's own content hash, else the file's sha256."""
+    from abc_memory.sources import open_source
+
+    try:
+        return open_source(path).content_hash()
+    except UserError:  # not a readable video: build_clip rejects it, but it still has a content hash
+        if Path(path).is_file():
+            return file_hash(path)
+        raise
+
+
+@lru_cache(maxsize=4096)
+def _hash_cached(path: str, size: int, mtime_ns: int) -> str:
+    return _source_hash(path)
+
+
+def content_hash(path: str) -> str:
+    """Content hash of a source (memoised per file size and mtime, so a big video is read once per process)."""
+    p = Path(path)
+    if p.is_file():
+        st = p.stat()
+        return _hash_cached(str(p), st.st_size, st.st_mtime_ns)
+    return _source_hash(path)
+
+
+def file_hash(path: str | None) -> str:
+    if not path:
+        return ""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def detections_file(path: str, detector: str, detections_path: str | None) -> str | None:
+    """The detections file ``build_clip`` will read for this clip (None for the built-in detector)."""
+    from abc_memory.build import clip_spec, detections_for
+
+    found = detections_for(clip_spec(path), detector, detections_path)
+    return str(found) if found is not None and Path(found).is_file() else None
+
+
+def cache_key(*, path: str, category: str, detector: str, detections_path: str | None, encoder_id: str,
+              config) -> str:
+    """What a video's memory depends on, hashed: content, detections, config, code version, encoder, detector."""
+    from abc_memory import PIPELINE_VERSION
+    from abc_memory.build import config_hash, detector_id
+
+    parts = [content_hash(path), file_hash(detections_file(path, detector, detections_path)), config_hash(config),
+             PIPELINE_VERSION, encoder_id, detector_id(detector), category]
+    digest = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:40]
+    return f"build-video-{category}-{digest}"
+
+
+def video_cache_key(context, parameters: dict[str, Any]) -> str:
+    """Prefect ``cache_key_fn`` of :func:`build_video`."""
+    return cache_key(path=parameters["path"], category=parameters["category"], detector=parameters["detector"],
+                     detections_path=parameters.get("detections_path"), encoder_id=parameters["encoder_id"],
+                     config=parameters["config"])
+
+
+def retry_on_oserror(task, task_run, state) -> bool:
+    """Prefect ``retry_condition_fn``: retry I/O failures, never bad input or bugs."""
+    exc = state.data if isinstance(getattr(state, "data", None), BaseException) else None
+    if exc is None:
+        try:
+            exc = state.result(raise_on_failure=False)
+        except Exception:  # noqa: BLE001 - a result that cannot be read is not an I/O error we know of
+            return False
+    return isinstance(exc, OSError) and not isinstance(exc, UserError)
+
+
+@lru_cache(maxsize=8)
+def load_encoder(name: str, path: str | None = None):
+    """One encoder per process and name (loading CLIP for every video would dominate the run)."""
+    from abc_memory.encoders import get_encoder
+
+    return get_encoder(name, path)
+
+
+# ---------------------------------------------------------------- the task
+def _already_built(store, source_hash: str, category: str, cfg_hash: str, detector: str) -> dict | None:
+    """The store's own record of this exact build (sources table), if a previous run committed it."""
+    from abc_memory import PIPELINE_VERSION
+    from abc_memory.build import detector_id
+
+    t = store.sql(
+        "SELECT records, events, rejected FROM sources WHERE source_hash = ? AND category = ? "
+        "AND config_hash = ? AND pipeline_version = ? ORDER BY created_at DESC LIMIT 1",
+        [source_hash, category, cfg_hash, PIPELINE_VERSION],
+    ).to_pylist()
+    if not t:
+        return None
+    row = t[0]
+    if row["records"]:
+        # the sources table does not name the detector; the records do
+        n = store.sql(
+            "SELECT count(*) AS n FROM memory WHERE source_hash = ? AND category = ? AND detector = ?",
+            [source_hash, category, detector_id(detector)],
+        ).to_pylist()[0]["n"]
+        if not n:
+            return None
+    return row
+
+
+def _reject_reasons(rejects: list[dict]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in rejects:
+        out[str(r.get("reason", "unknown"))] = out.get(str(r.get("reason", "unknown")), 0) + 1
+    return out
+
+
+def build_video(path: str, category: str, store_root: str, detector: str = "builtin",
+                detections_path: str | None = None, encoder_name: str = "default",
+                encoder_path: str | None = None, encoder_id: str = "", config=None) -> dict:
+    """Build one video into the store and commit it atomically; returns a summary for the run report.
+
+    Bad input never raises: it comes back as rejects (stored with their reasons).
+    An ``OSError`` propagates, so that Prefect retries it.
+    """
+    from abc_memory.build import BuildConfig, build_clip, commit_clip, config_hash
+    from abc_memory.store import MemoryStore
+
+    t0 = time.perf_counter()
+    config = config or BuildConfig()
+    store = MemoryStore.open(store_root, readonly=False)
+    base = {"source_uri": path, "category": category, "detector": detector}
+    try:
+        source_hash = content_hash(path)
+    except UserError:
+        source_hash = None  # build_clip turns an unreadable source into a reject
+    if source_hash:
+        done = _already_built(store, source_hash, category, config_hash(config), detector)
+        if done is not None:
+            return {**base, "source_hash": source_hash, "status": "in-store", "events": done["events"],
+                    "records": done["records"], "added": 0, "skipped": 0, "rejected": done["rejected"],
+                    "reject_reasons": {}, "seconds": time.perf_counter() - t0}
+    encoder = load_encoder(encoder_name, encoder_path)
+    if encoder_id and encoder.id != encoder_id:
+        raise UserError(f"encoder {encoder_name!r} loaded as {encoder.id!r} in this worker, expected {encoder_id!r}")
+    result = build_clip(path, category, detector=detector, detections_path=detections_path, encoder=encoder,
+                        config=config)
+    appended = commit_clip(store, result)
+    return {**base, "source_hash": result.source_hash, "status": "built", "events": int(result.events_found),
+            "records": len(result.records), "added": int(appended.added), "skipped": int(appended.skipped),
+            "rejected": len(result.rejects), "reject_reasons": _reject_reasons(result.rejects),
+            "seconds": time.perf_counter() - t0}
+
+
+def _task_run_name() -> str:
+    from prefect.runtime import task_run
+
+    p = task_run.parameters
+    return f"build {p.get('category')}/{Path(str(p.get('path'))).parent.name}/{Path(str(p.get('path'))).name}"
+
+
+build_video_task = task(build_video, name="build-video", task_run_name=_task_run_name, persist_result=True)
+
+
+# ---------------------------------------------------------------- runners and storage
+def make_task_runner(runner: str = "threads", *, dask_address: str | None = None, workers: int = 2,
+                     threads_per_worker: int = 1):
+    """Prefect task runner by name: a thread pool, a process pool, or Dask (LocalCluster or an address)."""
+    if runner == "threads":
+        from prefect.task_runners import ThreadPoolTaskRunner
+
+        return ThreadPoolTaskRunner(max_workers=workers)
+    if runner == "processes":
+        try:
+            from prefect.task_runners import ProcessPoolTaskRunner
+        except ImportError as exc:  # older Prefect 3 releases
+            raise UserError("this Prefect version has no ProcessPoolTaskRunner; use --runner threads or dask") from exc
+        return ProcessPoolTaskRunner(max_workers=workers)
+    if runner == "dask":
+        from prefect_dask import DaskTaskRunner
+
+        if dask_address:
+            return DaskTaskRunner(address=dask_address)
+        return DaskTaskRunner(
+            cluster_class="distributed.LocalCluster",
+            cluster_kwargs={"n_workers": workers, "threads_per_worker": threads_per_worker, "processes": True,
+                            "dashboard_address": None},
+        )
+    raise UserError(f"unknown runner {runner!r}: use one of {', '.join(RUNNERS)}")
+
+
+def result_storage_slug(store_root: str | Path, results_dir: str = RESULTS_DIR) -> str:
+    """A LocalFileSystem block for ``<store>/.prefect-results``, saved on the API (Prefect 3 requires that)."""
+    from prefect.filesystems import LocalFileSystem
+
+    root = Path(store_root).resolve()
+    name = "robo-abc-results-" + hashlib.sha256(str(root).encode()).hexdigest()[:16]
+    basepath = root / results_dir
+    basepath.mkdir(parents=True, exist_ok=True)
+    try:
+        LocalFileSystem(basepath=str(basepath)).save(name, overwrite=True)
+    except Exception:  # noqa: BLE001 - a concurrent run saved it first; it must point at the same folder
+        existing = LocalFileSystem.load(name)
+        if Path(existing.basepath) != basepath:
+            raise
+    return f"local-file-system/{name}"
+
+
+def _replace_fields(obj, overrides: dict, where: str):
+    from dataclasses import is_dataclass
+
+    known = {f.name for f in fields(obj)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise UserError(f"unknown build config field(s) {', '.join(where + k for k in unknown)}; "
+                        f"known: {', '.join(sorted(known))}")
+    changes = {}
+    for k, v in overrides.items():
+        cur = getattr(obj, k)
+        if is_dataclass(cur) and isinstance(v, dict):
+            changes[k] = _replace_fields(cur, v, f"{where}{k}.")
+        else:
+            changes[k] = tuple(v) if isinstance(cur, tuple) and isinstance(v, list) else v
+    return replace(obj, **changes)
+
+
+def build_config_from(overrides: dict | None):
+    """``BuildConfig`` with field overrides, nested sections as dicts (flow parameters must be JSON).
+
+    ``{"seed": 1, "postprocess": {"n_points": 5}}`` changes ``seed`` and ``postprocess.n_points``.
+    """
+    from abc_memory.build import BuildConfig
+
+    cfg = BuildConfig()
+    return _replace_fields(cfg, overrides, "") if overrides else cfg
+
+
+# ---------------------------------------------------------------- running a set of jobs
+def _failed_summary(j: dict, state) -> dict:
+    msg = state.message or state.name
+    try:
+        exc = state.result(raise_on_failure=False)
+        if isinstance(exc, BaseException):
+            msg = f"{type(exc).__name__}: {exc}"
+    except Exception:  # noqa: BLE001
+        pass
+    return {"source_uri": j["path"], "category": j["category"], "status": "failed", "events": 0, "records": 0,
+            "added": 0, "rejected": 0, "reject_reasons": {}, "error": msg}
+
+
+def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | None, detector: str,
+             detections_path: str | None, encoder: str, encoder_path: str | None, build_config: dict | None, flow_config: FlowConfig,
+             flow_label: str, inbox: str | None = None) -> dict:
+    """Submit one build task per job to the chosen runner, wait, then report. Called inside a flow run."""
+    from datetime import UTC, datetime
+
+    from prefect import get_run_logger
+    from prefect.context import get_run_context
+    from prefect.tasks import exponential_backoff
+
+    from abc_memory import PIPELINE_VERSION
+    from abc_memory.build import config_hash
+    from abc_memory.store import MemoryStore
+    from flows import report
+
+    if detector not in DETECTORS:
+        raise UserError(f"unknown detector {detector!r}: use one of {', '.join(DETECTORS)}")
+    logger = get_run_logger()
+    started = datetime.now(UTC)
+    cfg = build_config_from(build_config)
+    enc = load_encoder(encoder, encoder_path)
+    store_root = str(Path(store).resolve())
+    MemoryStore.create(store_root, encoder_id=enc.id, embedding_dim=enc.dim)
+    t = build_video_task.with_options(
+        cache_key_fn=video_cache_key,
+        result_storage=result_storage_slug(store_root, flow_config.results_dir),
+        persist_result=True,
+        retries=flow_config.retries,
+        retry_delay_seconds=exponential_backoff(backoff_factor=flow_config.retry_backoff_s)
+        if flow_config.retries else 0,
+        retry_condition_fn=retry_on_oserror,
+    )
+    logger.info("%s: %d video(s) -> %s (runner %s, detector %s, encoder %s)", flow_label, len(jobs), store_root,
+                runner, detector, enc.id)
+    summaries: list[dict] = []
+    if jobs:
+        task_runner = make_task_runner(runner, dask_address=dask_address, workers=flow_config.workers,
+                                       threads_per_worker=flow_config.dask_threads_per_worker)
+        with task_runner:
+            futures = [
+                task_runner.submit(t, parameters={
+                    "path": j["path"], "category": j["category"], "store_root": store_root, "detector": detector,
+                    "detections_path": detections_path, "encoder_name": encoder, "encoder_path": encoder_path,
+                    "encoder_id": enc.id, "config": cfg,
+                })
+                for j in jobs
+            ]
+            for j, fut in zip(jobs, futures):
+                fut.wait()
+                state = fut.state
+                if state.is_completed():
+                    s = dict(fut.result())
+                    if state.name == "Cached":
+                        s["status"] = report.CACHED
+                    summaries.append(s)
+                else:
+                    summaries.append(_failed_summary(j, state))
+                    logger.error("%s failed: %s", j["path"], summaries[-1]["error"])
+    ctx = get_run_context()
+    run_id = str(ctx.flow_run.id) if getattr(ctx, "flow_run", None) else ""
+    meta = {"flow": flow_label, "started": started.isoformat(timespec="seconds"),
+            "finished": datetime.now(UTC).isoformat(timespec="seconds"), "flow_run": run_id,
+            "store": store_root, "inbox": inbox or "", "runner": runner + (f" @ {dask_address}" if dask_address else ""),
+            "detector": detector, "encoder_id": enc.id, "config_hash": config_hash(cfg),
+            "pipeline_version": PIPELINE_VERSION}
+    markdown = report.render_markdown(summaries, meta=meta)
+    path = report.write_report(store_root, markdown, run_id=run_id)
+    report.publish_artifacts(summaries, markdown)
+    counts = {k: sum(1 for s in summaries if s["status"] == k) for k in report.STATUSES}
+    logger.info("%s done: %s; report %s", flow_label, counts, path)
+    return {"videos": summaries, "counts": counts, "report": str(path), "store": store_root,
+            "categories": report.category_totals(summaries)}
+
+
+# ---------------------------------------------------------------- the flows
+@flow(name="robo-abc-build-memory")
+def build_memory_flow(inbox: str, store: str, runner: str = "threads", dask_address: str | None = None,
+                      detector: str = "builtin", detections: str | None = None, encoder: str = "default",
+                      encoder_path: str | None = None, build_config: dict | None = None,
+                      workers: int = FlowConfig.workers, settle_seconds: float = FlowConfig.settle_seconds, retries: int = FlowConfig.retries,
+                      retry_backoff_s: float = FlowConfig.retry_backoff_s) -> dict:
+    """Build every new or changed video of ``<inbox>/<category>/<video>`` into the store."""
+    fc = FlowConfig(workers=workers, settle_seconds=settle_seconds, retries=retries, retry_backoff_s=retry_backoff_s)
+    jobs = discover_inbox(inbox, settle_seconds=fc.settle_seconds)
+    return run_jobs(jobs, store=store, runner=runner, dask_address=dask_address, detector=detector,
+                    detections_path=detections, encoder=encoder,
+                    encoder_path=encoder_path, build_config=build_config, flow_config=fc, flow_label="build-memory",
+                    inbox=str(Path(inbox).resolve()))
+
+
+@flow(name="robo-abc-add-category")
+def add_category_flow(name: str, sources: list[str], store: str, runner: str = "threads",
+                      dask_address: str | None = None, detector: str = "builtin", detections: str | None = None,
+                      encoder: str = "default", encoder_path: str | None = None, build_config: dict | None = None,
+                      workers: int = FlowConfig.workers, retries: int = FlowConfig.retries,
+                      retry_backoff_s: float = FlowConfig.retry_backoff_s) -> dict:
+    """Add one category's memories from the given videos; other categories' files are never written.
+
+    The store writes each category into its own folder of immutable part files,
+    and every task here carries ``category=name``, so no other folder is touched.
+    """
+    category = validate_category(name)
+    jobs = jobs_from_paths(sources, category)
+    fc = FlowConfig(workers=workers, retries=retries, retry_backoff_s=retry_backoff_s)
+    return run_jobs(jobs, store=store, runner=runner, dask_address=dask_address, detector=detector,
+                    detections_path=detections, encoder=encoder,
+                    encoder_path=encoder_path, build_config=build_config, flow_config=fc,
+                    flow_label=f"add-category {category}")
+
+
+def validate_category(name: str) -> str:
+    """A category name usable as a folder (``memory/category=<name>``)."""
+    cat = str(name).strip().lower()
+    if not cat or cat.startswith(".") or any(c in cat for c in "/\\=\0" + os.sep) or cat != cat.strip("-"):
+        raise UserError(f"invalid category name {name!r}: use letters, digits, '_' or '-'")
+    return cat

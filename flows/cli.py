@@ -1,0 +1,174 @@
+"""``robo-abc flows run|add-category|serve``: the Prefect flows from the command line.
+
+Top-level imports stay light (argparse only); Prefect is imported by the handlers.
+Inputs are checked before a flow starts, so bad input is one line on stderr, not
+a failed flow run with a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _common(p: argparse.ArgumentParser, *, json_flag: bool = True) -> None:
+    p.add_argument("--store", required=True, metavar="DIR", help="memory store root (created if missing)")
+    p.add_argument("--runner", choices=("threads", "processes", "dask"), default="threads",
+                   help="Prefect task runner (default: threads)")
+    p.add_argument("--dask-address", metavar="ADDR",
+                   help="scheduler of an existing Dask cluster, e.g. tcp://10.0.0.5:8786 (with --runner dask; "
+                   "default: a LocalCluster of --workers workers)")
+    p.add_argument("--workers", type=int, default=2, help="parallel tasks / LocalCluster workers (default 2)")
+    p.add_argument("--detector", choices=("builtin", "jsonl", "hoa"), default="builtin",
+                   help="hand-object detections: built-in detector, or each clip's JSONL / EPIC HOA file")
+    p.add_argument("--detections", metavar="PATH",
+                   help="detections file or folder (default: the clip folder's detections.jsonl / .pkl)")
+    p.add_argument("--encoder", choices=("default", "clip"), default="default", help="image encoder")
+    p.add_argument("--encoder-path", metavar="DIR", help="local folder with the CLIP weights (for --encoder clip)")
+    p.add_argument("--seed", type=int, default=None, help="seed of the point sampling (default: BuildConfig's)")
+    p.add_argument("--retries", type=int, default=3, help="retries of a video that failed with an I/O error")
+    if json_flag:
+        p.add_argument("--json", action="store_true", help="print the run summary as JSON")
+
+
+def register(subparsers) -> None:
+    flows = subparsers.add_parser(
+        "flows", help="Prefect flows: build memory now, add a category, or serve a scheduled inbox build",
+        description="Prefect flows over the memory builder. One task per video, cached by the video's content "
+        "hash, build config and code version: unchanged videos are never built twice.",
+    )
+    sub = flows.add_subparsers(dest="flows_command", metavar="SUBCOMMAND")
+
+    run = sub.add_parser("run", help="build every new or changed video of an inbox now",
+                         description="Build <inbox>/<category>/<video> into the store, once.")
+    run.add_argument("--inbox", required=True, metavar="DIR", help="folder laid out as <inbox>/<category>/<video>")
+    _common(run)
+    run.add_argument("--settle", type=float, default=0.0, metavar="SECONDS",
+                     help="skip entries modified less than this long ago (still being copied)")
+    run.set_defaults(func=cmd_run)
+
+    add = sub.add_parser("add-category", help="add one category's memories; other categories stay untouched",
+                         description="Build the given videos as category NAME. Only memory/category=NAME is written.")
+    add.add_argument("name", metavar="NAME", help="category name")
+    add.add_argument("sources", nargs="+", metavar="SRC", help="video, frame folder, .mcap, clip folder, or a folder")
+    _common(add)
+    add.set_defaults(func=cmd_add_category)
+
+    serve = sub.add_parser("serve", help="serve a scheduled build of an inbox (needs a Prefect server)",
+                           description="Register a deployment with a cron or interval schedule on PREFECT_API_URL "
+                           "and run its flow runs until interrupted.")
+    serve.add_argument("--inbox", required=True, metavar="DIR")
+    when = serve.add_mutually_exclusive_group(required=True)
+    when.add_argument("--cron", metavar="EXPR", help='cron schedule, e.g. "*/5 * * * *"')
+    when.add_argument("--interval", type=float, metavar="SECONDS", help="run every SECONDS")
+    serve.add_argument("--name", default="robo-abc-inbox", help="deployment name (default robo-abc-inbox)")
+    serve.add_argument("--settle", type=float, default=5.0, metavar="SECONDS",
+                       help="skip entries modified less than this long ago (default 5)")
+    _common(serve, json_flag=False)
+    serve.set_defaults(func=cmd_serve)
+    flows.set_defaults(func=lambda args: (flows.print_help(), 0)[1])
+
+
+def _options(args) -> dict:
+    from abc_memory.errors import UserError
+
+    if args.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {args.workers}")
+    if args.retries < 0:
+        raise UserError(f"--retries must be 0 or more, got {args.retries}")
+    if args.dask_address and args.runner != "dask":
+        raise UserError("--dask-address needs --runner dask")
+    return {
+        "runner": args.runner, "dask_address": args.dask_address, "detector": args.detector,
+        "detections": args.detections, "encoder": args.encoder, "encoder_path": args.encoder_path,
+        "build_config": {"seed": args.seed} if args.seed is not None else None,
+        "workers": args.workers, "retries": args.retries,
+    }
+
+
+def _preflight(store: str, options: dict) -> None:
+    """Check what would otherwise fail inside the flow run: encoder/store match, config fields."""
+    from pathlib import Path
+
+    from abc_memory.errors import UserError
+    from abc_memory.store import MemoryStore
+    from flows.build_flow import build_config_from, load_encoder
+
+    build_config_from(options.get("build_config"))
+    if options.get("detections") and not Path(options["detections"]).exists():
+        raise UserError(f"{options['detections']}: no such detections file or folder")
+    enc = load_encoder(options["encoder"], options.get("encoder_path"))
+    if (Path(store) / "meta" / "info.json").exists():
+        MemoryStore.create(store, encoder_id=enc.id, embedding_dim=enc.dim)  # StoreError on mismatch
+
+
+def _print_result(result: dict, as_json: bool) -> int:
+    import json
+
+    failed = result["counts"].get("failed", 0)
+    if as_json:
+        print(json.dumps(result, indent=2, default=str))
+        return 1 if failed else 0
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=f"memory build -> {result['store']}")
+    cols = ["category", "videos", "built", "cached", "in-store", "failed", "events", "accepted", "added",
+            "rejected"]
+    for c in cols:
+        table.add_column(c, justify="left" if c == "category" else "right")
+    for row in result["categories"]:
+        table.add_row(*[str(row.get(c, "")) for c in cols])
+    console = Console()
+    console.print(table)
+    for v in result["videos"]:
+        if v["status"] == "failed":
+            console.print(f"[red]failed[/] {v['source_uri']}: {v.get('error')}")
+    console.print(f"report: {result['report']}")
+    return 1 if failed else 0
+
+
+def _call_flow(flow_fn, **params) -> dict:
+    from abc_memory.errors import UserError
+
+    state = flow_fn(**params, return_state=True)
+    if state.is_failed() or state.is_crashed():
+        exc = state.result(raise_on_failure=False)
+        if isinstance(exc, UserError):
+            raise exc
+        raise UserError(f"flow run {state.name.lower()}: {state.message or exc}")
+    return state.result()
+
+
+def cmd_run(args) -> int:
+    from abc_memory.errors import UserError
+    from flows.build_flow import build_memory_flow, discover_inbox
+
+    opts = _options(args)
+    discover_inbox(args.inbox)  # InputError for a missing inbox, before any flow run
+    if args.settle < 0:
+        raise UserError(f"--settle must be 0 or more, got {args.settle}")
+    _preflight(args.store, opts)
+    result = _call_flow(build_memory_flow, inbox=args.inbox, store=args.store, settle_seconds=args.settle, **opts)
+    return _print_result(result, args.json)
+
+
+def cmd_add_category(args) -> int:
+    from flows.build_flow import add_category_flow, jobs_from_paths, validate_category
+
+    opts = _options(args)
+    jobs_from_paths(args.sources, validate_category(args.name))  # bad paths fail here, with their names
+    _preflight(args.store, opts)
+    result = _call_flow(add_category_flow, name=args.name, sources=[str(s) for s in args.sources], store=args.store,
+                        **opts)
+    return _print_result(result, args.json)
+
+
+def cmd_serve(args) -> int:
+    from flows.schedule import schedule_kwargs, serve_inbox
+
+    opts = _options(args)
+    schedule_kwargs(args.cron, args.interval)
+    _preflight(args.store, opts)
+    serve_inbox(args.inbox, args.store, cron=args.cron, interval=args.interval, name=args.name,
+                settle_seconds=args.settle, **opts)
+    return 0

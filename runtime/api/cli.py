@@ -1,0 +1,45 @@
+"""``robo-abc serve``: the grasp query HTTP API on loopback (uvicorn)."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "serve",
+        help="serve the affordance / grasp query HTTP API (FastAPI + uvicorn, loopback by default)",
+        description="POST /v1/affordance, POST /v1/grasp, GET /v1/health, GET /v1/memory/stats; "
+        "OpenAPI docs at /docs. The store is opened read-only and new shards are picked up while running.",
+    )
+    p.add_argument("--store", required=True, help="memory store folder")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, loopback only)")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--max-request-mb", type=float, default=20.0, help="largest request body accepted (MB)")
+    p.add_argument("--max-image-side", type=int, default=4096, help="largest image width/height accepted (px)")
+    p.add_argument("--workers", type=int, default=1, help="uvicorn worker threads for sync endpoints are shared; "
+                   "processes > 1 each load the store")
+    p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from abc_memory.errors import UserError
+
+    if not Path(args.store).is_dir():
+        raise UserError(f"{args.store}: no such store folder")
+    if not (0 < args.port < 65536):
+        raise UserError(f"--port {args.port}: must be 1-65535")
+    import uvicorn
+
+    from abc_memory.store import MemoryStore
+    from runtime.api.app import ApiConfig, create_app
+
+    store = MemoryStore.open(args.store, readonly=True)
+    cfg = ApiConfig(max_request_bytes=int(args.max_request_mb * 1024 * 1024), max_image_side=args.max_image_side)
+    if args.workers != 1:
+        raise UserError("--workers > 1 is not supported in-process; run several servers behind a proxy instead")
+    uvicorn.run(create_app(store, config=cfg), host=args.host, port=args.port, log_level=args.log_level)
+    return 0

@@ -1,0 +1,69 @@
+"""``robo-abc eval affordance``: SR / NSS / DTM of the query on AGD20K-layout data."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def parse_ks(text: str) -> tuple[int, ...]:
+    try:
+        ks = tuple(int(p) for p in text.split(",") if p.strip())
+    except ValueError:
+        ks = ()
+    if not ks or min(ks) < 1:
+        raise argparse.ArgumentTypeError(f"--top-k is a comma-separated list of k >= 1, got {text!r}")
+    return ks
+
+
+def cmd_affordance(args) -> int:
+    from runtime.eval.agd20k import DatasetConfig, open_dataset
+    from runtime.eval.evaluate import EvalConfig, evaluate
+    from runtime.eval.report import write_report
+    from runtime.query import QueryConfig
+    from runtime.query_cli import open_query
+
+    main_k = args.main_k if args.main_k else (5 if 5 in args.top_k else max(args.top_k))
+    dcfg = DatasetConfig() if args.box_dilation is None else DatasetConfig(box_dilation=args.box_dilation)
+    config = EvalConfig(top_k=args.top_k, main_k=main_k, seed=args.seed, dataset=dcfg)
+    dataset = open_dataset(args.data, boxes=args.boxes, config=config.dataset)
+    if args.limit:
+        dataset.samples = dataset.samples[: args.limit]
+    query = open_query(args, QueryConfig(top_k=max(config.ks())))
+    res = evaluate(dataset, query, config, progress=not args.quiet)
+    paths = write_report(res, dataset, args.out)
+    main = res["main_method"]
+    for g in ("seen", "unseen", "overall"):
+        a, c, r = (res["summary"][g][m] for m in (main, "box centre", "random in box"))
+        if a["n"]:
+            print(f"{g:<8} n={a['n']:<4} SR {a['sr']:.3f}  NSS {a['nss']:.3f}  DTM {a['dtm']:.3f}   "
+                  f"(box centre SR {c['sr']:.3f}, random SR {r['sr']:.3f})")
+    print(f"encoder {res['encoder_id']}; correspondence {res['backend_id']}; {res['n_skipped']} skipped")
+    print(f"report: {paths['report']}")
+    return 0
+
+
+def register(subparsers) -> None:
+    from runtime.query_cli import add_model_options
+
+    p = subparsers.add_parser("eval", help="evaluate the affordance query (SR, NSS, DTM)")
+    sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=True)
+    a = sub.add_parser(
+        "affordance",
+        help="SR / NSS / DTM on AGD20K-layout data, seen and unseen, with floors and the top-k ablation",
+        description="Query the memory for every image under DATA/egocentric/<action>/<object>/ and score the "
+        "point against DATA/GT/... (Robo-ABC Sec. 4.1.2). Writes report.md, metrics.json and figures.",
+    )
+    a.add_argument("--data", required=True, metavar="DIR", help="AGD20K-layout folder (egocentric/, GT/)")
+    a.add_argument("--store", required=True, metavar="DIR", help="memory store folder")
+    a.add_argument("--out", required=True, metavar="REPORT_DIR", help="folder for report.md, metrics.json, plots")
+    a.add_argument("--top-k", type=parse_ks, default=(1, 3, 5), metavar="1,3,5", help="the top-k ablation")
+    a.add_argument("--main-k", type=int, default=None, help="k of the headline table (default 5)")
+    a.add_argument("--boxes", metavar="FILE",
+                   help="JSON {image key: [x1,y1,x2,y2]} (default DATA/boxes.json if present, else boxes from GT)")
+    a.add_argument("--box-dilation", type=float, default=None,
+                   help="grow a box made from a heat map by this fraction per side (default: DatasetConfig's)")
+    a.add_argument("--seed", type=int, default=0, help="seed of the random-in-box floor")
+    a.add_argument("--limit", type=int, default=0, help="evaluate only the first N images (0: all)")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_model_options(a)
+    a.set_defaults(func=cmd_affordance)

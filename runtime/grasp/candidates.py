@@ -1,0 +1,480 @@
+"""Grasp candidates for a parallel-jaw gripper (the Franka hand): the built-in antipodal
+sampler on a point cloud, and import of AnyGrasp / graspnetAPI ``GraspGroup`` arrays.
+
+Gripper frame (graspnetAPI's convention, used for every :class:`Grasp` here):
+x = approach direction (from the palm towards the object), y = closing direction
+(the line the fingers move along), z = x cross y. ``translation`` is the grasp
+centre: the midpoint between the two fingertip pads. The Franka hand's own frame
+(``panda_hand``/``panda_grasptarget``) has z = approach, y = closing, so its rotation
+is ``[-z, y, x]`` of ours (:func:`to_panda_rotation`).
+
+GraspGroup rows (N x 17): score, width, height, depth, rotation (9, row-major 3x3),
+translation (3), object id. graspnetAPI's translation is the gripper's reference
+point at the object surface and the fingers reach ``depth`` further along the
+approach, so the fingertip midpoint is ``t + depth * x``; :func:`from_graspnet`
+applies that shift and :func:`to_graspnet` undoes it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from abc_memory.errors import InputError
+
+GRASPNET_COLUMNS = 17
+
+
+@dataclass(frozen=True)
+class GripperConfig:
+    """Franka hand geometry in the gripper frame (metres)."""
+
+    max_width: float = 0.08  # maximum opening between the finger pads
+    finger_depth: float = 0.04  # length of the finger pads along the approach
+    tip_offset: float = 0.007  # fingertips lie this far beyond the grasp centre
+    finger_thickness: float = 0.02  # along the closing axis
+    finger_width: float = 0.02  # along the gripper z axis
+    palm_offset: float = 0.047  # grasp centre -> palm face, along -approach
+    palm_depth: float = 0.06
+    palm_width: float = 0.21  # along closing
+    palm_height: float = 0.065  # along gripper z
+    open_clearance: float = 0.012  # each finger opens this much wider than the object
+    # observed points this close outside the enclosed part's edges still count as the part
+    # (voxel averaging and depth noise move surface points by a few millimetres)
+    collision_tolerance: float = 0.004
+
+
+@dataclass(frozen=True)
+class SamplerConfig:
+    """The antipodal sampler: every parameter named, seeded."""
+
+    voxel_size: float = 0.004  # downsampling of the object cloud
+    normal_neighbours: int = 12  # k of the PCA neighbourhood for normals
+    axis_neighbours: int = 30  # k of the PCA neighbourhood for a part's long axis
+    friction_coef: float = 0.6  # friction cone half-angle = atan(mu)
+    min_width: float = 0.003
+    num_seeds: int = 40
+    pairs_per_seed: int = 3  # antipodal partners kept per seed point
+    enclosure_axes: int = 4  # horizontal closing axes per seed (first one across the part's long axis)
+    # also close vertically (fingers above/below a horizontal bar, e.g. a drawer handle), approaching
+    # horizontally from this many directions around the vertical (0 = off)
+    vertical_yaws: int = 8
+    approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0)
+    focus_fraction: float = 0.7  # share of seeds drawn near p* (the rest uniformly)
+    focus_radius: float = 0.03
+    grasp_depth: float = 0.015  # grasp centre sits this far below the first surface hit
+    segment_gap: float = 0.008  # a gap this wide along the closing line separates two parts
+    min_region_points: int = 4
+    table_z: float | None = 0.0  # world z of the table top (None: no table known)
+    table_margin: float = 0.004  # finger tips and palm stay this far above the table
+    # score = w_top * (approach . down) + w_antipodal * (normals along the closing axis)
+    #         + w_narrow * (1 - width / usable opening): top-down, antipodal, across the part
+    w_top: float = 0.4
+    w_antipodal: float = 0.3
+    w_narrow: float = 0.3
+    chunk: int = 256
+    seed: int = 0
+
+
+@dataclass
+class Grasp:
+    """A 7-DoF parallel-jaw grasp: rotation (x approach, y closing), centre, width, score."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    width: float
+    score: float = 0.0
+    source: str = "antipodal"
+    info: dict = field(default_factory=dict)
+
+    @property
+    def approach(self) -> np.ndarray:
+        return self.rotation[:, 0]
+
+    @property
+    def closing(self) -> np.ndarray:
+        return self.rotation[:, 1]
+
+    def to_json(self) -> dict:
+        return {
+            "rotation": np.asarray(self.rotation, float).round(6).tolist(),
+            "translation": np.asarray(self.translation, float).round(6).tolist(),
+            "width": round(float(self.width), 6),
+            "score": round(float(self.score), 6),
+            "source": self.source,
+            "convention": "gripper frame: x approach, y closing; translation = fingertip midpoint (metres)",
+        }
+
+
+def to_panda_rotation(rotation: np.ndarray) -> np.ndarray:
+    """Our gripper rotation -> the Franka hand's (z approach, y closing)."""
+    r = np.asarray(rotation, float)
+    return np.stack([-r[:, 2], r[:, 1], r[:, 0]], axis=1)
+
+
+def orthonormalize(r: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(r)
+    out = u @ vt
+    if np.linalg.det(out) < 0:
+        u[:, -1] *= -1
+        out = u @ vt
+    return out
+
+
+def from_graspnet(array, where: str = "candidates", gripper: GripperConfig = GripperConfig()) -> list[Grasp]:
+    """AnyGrasp / graspnetAPI ``GraspGroup.grasp_group_array`` (N x 17) -> grasps."""
+    a = np.asarray(array)
+    if a.dtype == object or not np.issubdtype(a.dtype, np.number):
+        raise InputError(f"{where}: candidate array must be numeric, got dtype {a.dtype}")
+    if a.ndim != 2 or a.shape[1] != GRASPNET_COLUMNS:
+        raise InputError(
+            f"{where}: candidate array must be N x {GRASPNET_COLUMNS} (score, width, height, depth, "
+            f"rotation 9, translation 3, object id), got shape {a.shape}"
+        )
+    a = a.astype(np.float64)
+    if not np.isfinite(a).all():
+        raise InputError(f"{where}: candidate array holds NaN or infinite values")
+    grasps = []
+    for i, row in enumerate(a):
+        r = row[4:13].reshape(3, 3)
+        if not np.allclose(r @ r.T, np.eye(3), atol=1e-2) or np.linalg.det(r) < 0:
+            raise InputError(f"{where}: row {i} rotation is not a proper rotation matrix")
+        r = orthonormalize(r)
+        t = row[13:16] + row[3] * r[:, 0]
+        grasps.append(
+            Grasp(r, t, float(row[1]), float(row[0]), source="graspnet", info={"row": i, "object_id": int(row[16]), "depth": float(row[3])})
+        )
+    return grasps
+
+
+def to_graspnet(grasps: list[Grasp], height: float = 0.02, depth: float = 0.02) -> np.ndarray:
+    """Grasps -> a GraspGroup array (N x 17), the inverse of :func:`from_graspnet`."""
+    out = np.zeros((len(grasps), GRASPNET_COLUMNS))
+    for i, g in enumerate(grasps):
+        r = np.asarray(g.rotation, float)
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = g.score, g.width, height, depth
+        out[i, 4:13] = r.reshape(-1)
+        out[i, 13:16] = np.asarray(g.translation, float) - depth * r[:, 0]
+        out[i, 16] = -1
+    return out
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One point (the mean) per occupied voxel; deterministic order."""
+    if voxel <= 0 or len(points) == 0:
+        return points
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    out = np.zeros((len(counts), 3))
+    np.add.at(out, inv, points)
+    return out / counts[:, None]
+
+
+def pca_frames(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-point PCA over the k nearest neighbours: (normal = least-variance axis, long axis)."""
+    from scipy.spatial import cKDTree
+
+    k = int(min(max(k, 3), len(points)))
+    _, idx = cKDTree(points).query(points, k=k)
+    nb = points[idx.reshape(len(points), k)]
+    nb = nb - nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb) / k
+    _, vecs = np.linalg.eigh(cov)
+    return vecs[:, :, 0], vecs[:, :, 2]
+
+
+def _unit(v: np.ndarray, eps: float = 1e-9) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.maximum(n, eps)
+
+
+def frames_from_axes(closing: np.ndarray, up: np.ndarray, angles: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Rotations [C*A, 3, 3] whose y is ``closing`` and whose approach is the most top-down
+    direction perpendicular to it (``-up`` projected), turned about the closing axis by ``angles``."""
+    down = -up
+    b0 = down[None] - (closing @ down)[:, None] * closing
+    weak = np.linalg.norm(b0, axis=1) < 1e-3  # closing axis vertical: approach sideways
+    if weak.any():
+        fb = fallback[None] - (closing[weak] @ fallback)[:, None] * closing[weak]
+        b0[weak] = fb
+    b0 = _unit(b0)
+    b1 = np.cross(closing, b0)
+    rots = []
+    for ang in angles:
+        x = np.cos(ang) * b0 + np.sin(ang) * b1
+        z = np.cross(x, closing)
+        rots.append(np.stack([x, closing, z], axis=2))
+    return np.stack(rots, axis=1).reshape(-1, 3, 3)
+
+
+def _transform(points: np.ndarray, centres: np.ndarray, rots: np.ndarray) -> np.ndarray:
+    """World points into each gripper frame: [C, N, 3] (q = R^T (p - c), as row vectors p R)."""
+    return np.matmul(points[None] - centres[:, None], rots)
+
+
+def gripper_corners(grasp_rot: np.ndarray, centre: np.ndarray, opening: float, g: GripperConfig) -> np.ndarray:
+    """World corners [C, 24, 3] of the two open fingers and the palm, for table checks."""
+    rot = np.atleast_3d(grasp_rot).reshape(-1, 3, 3)
+    centre = np.atleast_2d(centre)
+    opening = np.broadcast_to(np.asarray(opening, float), (len(rot),))
+    xs = np.array([g.tip_offset, g.tip_offset - g.finger_depth])
+    zs = np.array([-g.finger_width / 2, g.finger_width / 2])
+    corners = []
+    for i in range(len(rot)):
+        half = opening[i] / 2
+        ys = np.array([half, half + g.finger_thickness, -half, -half - g.finger_thickness])
+        c = [(x, y, z) for x in xs for y in ys for z in zs]
+        px = np.array([-g.palm_offset, -g.palm_offset - g.palm_depth])
+        py = np.array([-g.palm_width / 2, g.palm_width / 2])
+        pz = np.array([-g.palm_height / 2, g.palm_height / 2])
+        c += [(x, y, z) for x in px for y in py for z in pz]
+        corners.append(np.array(c))
+    local = np.stack(corners)  # [C, 24, 3]
+    return np.einsum("cnj,ckj->cnk", local, rot) + centre[:, None]
+
+
+def table_clearance(rot: np.ndarray, centre: np.ndarray, opening, g: GripperConfig, table_z: float) -> np.ndarray:
+    """Lowest gripper corner height above the table, per grasp."""
+    return gripper_corners(rot, centre, opening, g)[:, :, 2].min(axis=1) - table_z
+
+
+def collision_counts(
+    scene_points: np.ndarray, rots: np.ndarray, centres: np.ndarray, widths: np.ndarray, g: GripperConfig, chunk: int = 256
+) -> np.ndarray:
+    """Observed points inside the open fingers' and the palm's volumes, per grasp."""
+    out = np.zeros(len(rots), int)
+    if len(scene_points) == 0:
+        return out
+    for s in range(0, len(rots), chunk):
+        q = _transform(scene_points, centres[s : s + chunk], rots[s : s + chunk])
+        x, y, z = q[..., 0], q[..., 1], q[..., 2]
+        half = (widths[s : s + chunk] / 2 + g.open_clearance)[:, None]
+        in_x = (x <= g.tip_offset) & (x >= g.tip_offset - g.finger_depth)
+        in_z = np.abs(z) <= g.finger_width / 2
+        # the fingers' sweep: from the object's edge out to the open finger's outer face
+        in_y = (np.abs(y) > half - g.open_clearance + g.collision_tolerance) & (np.abs(y) <= half + g.finger_thickness)
+        fingers = in_x & in_z & in_y
+        palm = (
+            (x <= -g.palm_offset)
+            & (x >= -g.palm_offset - g.palm_depth)
+            & (np.abs(y) <= g.palm_width / 2)
+            & (np.abs(z) <= g.palm_height / 2)
+        )
+        out[s : s + chunk] = (fingers | palm).sum(axis=1)
+    return out
+
+
+# --------------------------------------------------------------------------- the sampler
+
+
+def sample_antipodal(
+    object_points: np.ndarray,
+    scene_points: np.ndarray | None = None,
+    focus: np.ndarray | None = None,
+    up: np.ndarray = np.array([0.0, 0.0, 1.0]),
+    cfg: SamplerConfig = SamplerConfig(),
+    gripper: GripperConfig = GripperConfig(),
+) -> list[Grasp]:
+    """Antipodal grasps on a (single-view) object cloud.
+
+    Seeds are drawn near ``focus`` (p*) and uniformly; per seed, closing axes come from
+    antipodal partners (both PCA normals inside the friction cone of the pair axis) and,
+    because one view rarely sees both sides of a thin part, from horizontal axes across
+    the part's long axis ("enclosure" axes: the fingers' sweep must find the part and
+    nothing else). Each axis gets approach directions perpendicular to it, the most
+    top-down first. Every candidate is pushed ``grasp_depth`` past the first surface,
+    raised to clear the table, re-centred on the part it encloses, and rejected if the
+    open fingers or the palm would hit observed points. Score in [0, 1]: how top-down
+    the approach is, how antipodal the enclosed part's normals are, and how narrow the
+    grasp is (across a handle rather than along it), weighted by ``w_*``.
+    """
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(cfg.seed)
+    up = _unit(np.asarray(up, float))
+    pts = voxel_downsample(np.asarray(object_points, float), cfg.voxel_size)
+    if len(pts) < max(cfg.min_region_points, 3):
+        return []
+    scene = pts if scene_points is None or len(scene_points) == 0 else voxel_downsample(np.asarray(scene_points, float), cfg.voxel_size)
+    normals, _ = pca_frames(pts, cfg.normal_neighbours)
+    _, long_axis = pca_frames(pts, cfg.axis_neighbours)
+    n = len(pts)
+
+    # -- seeds
+    n_seeds = min(cfg.num_seeds, n)
+    if focus is not None:
+        d2 = ((pts - np.asarray(focus, float)) ** 2).sum(1)
+        w = np.exp(-d2 / (2 * cfg.focus_radius**2))
+        prob = cfg.focus_fraction * w / max(w.sum(), 1e-12) + (1 - cfg.focus_fraction) / n
+        prob /= prob.sum()
+    else:
+        prob = np.full(n, 1.0 / n)
+    seeds = rng.choice(n, n_seeds, replace=False, p=prob)
+
+    # -- closing axes and initial centres
+    tree = cKDTree(pts)
+    cos_cone = np.cos(np.arctan(cfg.friction_coef))
+    axes, centres, kinds, owners = [], [], [], []
+    for s in seeds:
+        nb = np.array(tree.query_ball_point(pts[s], gripper.max_width), int)
+        nb = nb[nb != s]
+        if len(nb):
+            d = pts[nb] - pts[s]
+            dist = np.linalg.norm(d, axis=1)
+            a = d / np.maximum(dist, 1e-9)[:, None]
+            ok = (
+                (dist >= cfg.min_width)
+                & (np.abs(a @ normals[s]) >= cos_cone)
+                & (np.abs(np.einsum("ij,ij->i", a, normals[nb])) >= cos_cone)
+            )
+            good = nb[ok]
+            if len(good):
+                pick = rng.choice(len(good), min(cfg.pairs_per_seed, len(good)), replace=False)
+                for j in good[pick]:
+                    axes.append(_unit(pts[j] - pts[s]))
+                    centres.append((pts[j] + pts[s]) / 2)
+                    kinds.append(0)
+                    owners.append(s)
+        # enclosure axes: horizontal, the first across the local long axis
+        across = np.cross(up, long_axis[s])
+        if np.linalg.norm(across) < 1e-3:
+            across = np.cross(up, normals[s])
+        if np.linalg.norm(across) < 1e-3:
+            across = np.cross(up, np.array([1.0, 0.0, 0.0]))
+        across = _unit(across)
+        other = np.cross(up, across)
+        for i in range(cfg.enclosure_axes):
+            t = np.pi * i / cfg.enclosure_axes
+            axes.append(np.cos(t) * across + np.sin(t) * other)
+            centres.append(pts[s])
+            kinds.append(1)
+            owners.append(s)
+    if not axes:
+        return []
+    axes = np.array(axes)
+    centres = np.array(centres)
+    kinds = np.array(kinds)
+    owners = np.array(owners)
+    angles = np.deg2rad(np.array(cfg.approach_angles_deg))
+    # sideways fallback approach: away from the robot base (world origin), horizontal
+    away = centres.mean(0) - (centres.mean(0) @ up) * up
+    away = _unit(away) if np.linalg.norm(away) > 1e-6 else np.cross(up, np.array([0.0, 1.0, 0.0]))
+    rots = frames_from_axes(axes, up, angles, away)
+    na = len(angles)
+    centres = np.repeat(centres, na, axis=0)
+    kinds = np.repeat(kinds, na)
+    owners = np.repeat(owners, na)
+    if cfg.vertical_yaws > 0:
+        # horizontal approaches all around, fingers closing along the vertical
+        side = np.cross(up, np.array([1.0, 0.0, 0.0]))
+        side = _unit(side if np.linalg.norm(side) > 1e-3 else np.cross(up, np.array([0.0, 1.0, 0.0])))
+        other = np.cross(side, up)
+        vr = []
+        for k in range(cfg.vertical_yaws):
+            t = 2 * np.pi * k / cfg.vertical_yaws
+            x = np.cos(t) * side + np.sin(t) * other
+            vr.append(np.stack([x, up, np.cross(x, up)], axis=1))
+        vr = np.array(vr)
+        useeds = np.array(sorted(set(owners.tolist())), int)
+        rots = np.concatenate([rots, np.tile(vr, (len(useeds), 1, 1))])
+        centres = np.concatenate([centres, np.repeat(pts[useeds], len(vr), axis=0)])
+        kinds = np.concatenate([kinds, np.ones(len(useeds) * len(vr), int)])
+        owners = np.concatenate([owners, np.repeat(useeds, len(vr))])
+
+    # Evaluate seed by seed on the points near the seed only (bounded cost on big objects).
+    scene_tree = cKDTree(scene)
+    reach_obj = gripper.max_width + gripper.finger_depth + 2 * cfg.grasp_depth
+    reach_scene = np.hypot(gripper.palm_offset + gripper.palm_depth, gripper.palm_width / 2) + reach_obj
+    out = []
+    for s in np.unique(owners):
+        sel = owners == s
+        li = np.array(tree.query_ball_point(pts[s], reach_obj), int)
+        si = np.array(scene_tree.query_ball_point(pts[s], reach_scene), int)
+        res = _evaluate(pts[li], normals[li], scene[si], rots[sel], centres[sel], kinds[sel], up, cfg, gripper)
+        out.extend(res)
+    return out
+
+
+def _evaluate(pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig) -> list[Grasp]:
+    """Depth, table, enclosure and collision steps for one seed's candidates."""
+    if len(pts) < cfg.min_region_points:
+        return []
+    # -- push enclosure candidates grasp_depth past the first surface on the approach line
+    q = _transform(pts, centres, rots)
+    line = (np.abs(q[..., 1]) <= g.finger_thickness / 2) & (np.abs(q[..., 2]) <= g.finger_width / 2)
+    first = np.where(line, q[..., 0], np.inf).min(axis=1)
+    first = np.where(np.isfinite(first), first, 0.0)
+    shift = np.where(kinds == 1, first + cfg.grasp_depth, 0.0)
+    centres = centres + shift[:, None] * rots[:, :, 0]
+
+    # -- raise to clear the table (along -approach; only when the approach goes downwards)
+    if cfg.table_z is not None:
+        down = -(rots[:, :, 0] @ up)
+        clear = table_clearance(rots, centres, g.max_width, g, cfg.table_z) - cfg.table_margin
+        lack = np.where(clear < 0, -clear, 0.0)
+        centres = centres - np.where(down > 0.3, lack / np.maximum(down, 1e-3), 0.0)[:, None] * rots[:, :, 0]
+
+    # -- the part between the fingers: the segment of the closing line around the centre
+    q = _transform(pts, centres, rots)
+    x, y, z = q[..., 0], q[..., 1], q[..., 2]
+    region = (
+        (x <= g.tip_offset)
+        & (x >= g.tip_offset - g.finger_depth)
+        & (np.abs(z) <= g.finger_width / 2)
+        & (np.abs(y) <= g.max_width / 2 + g.open_clearance)
+    )
+    yv = np.where(region, y, np.nan)
+    order = np.argsort(yv, axis=1)  # NaNs last
+    ys = np.take_along_axis(yv, order, axis=1)
+    cnt = region.sum(axis=1)
+    gaps = np.diff(ys, axis=1) > cfg.segment_gap
+    seg = np.concatenate([np.zeros((len(ys), 1), int), np.cumsum(gaps, axis=1)], axis=1)
+    i0 = np.argmin(np.where(np.isnan(ys), np.inf, np.abs(ys)), axis=1)
+    seg0 = seg[np.arange(len(ys)), i0]
+    inseg = (seg == seg0[:, None]) & ~np.isnan(ys)
+    nseg = inseg.sum(axis=1)
+    ok = (cnt >= cfg.min_region_points) & (nseg >= cfg.min_region_points)
+    lo = np.where(inseg, ys, np.inf).min(axis=1)
+    hi = np.where(inseg, ys, -np.inf).max(axis=1)
+    lo, hi = np.where(ok, lo, 0.0), np.where(ok, hi, 0.0)
+    # voxel means sit up to half a voxel inside each edge: add it back
+    widths = np.where(ok, hi - lo + cfg.voxel_size, np.inf)
+    # antipodal quality: normals of the part's two outermost points against the closing axis
+    cols = np.arange(ys.shape[1])[None]
+    rr = np.arange(len(ys))
+    lo_i = np.clip(np.where(inseg, cols, ys.shape[1]).min(axis=1), 0, ys.shape[1] - 1)
+    hi_i = np.clip(np.where(inseg, cols, -1).max(axis=1), 0, ys.shape[1] - 1)
+    yaxis = rots[:, :, 1]
+    n_lo = normals[order[rr, lo_i]]
+    n_hi = normals[order[rr, hi_i]]
+    quality = np.where(
+        ok, (np.abs((n_lo * yaxis).sum(1)) + np.abs((n_hi * yaxis).sum(1))) / 2, 0.0
+    )
+    centres = centres + ((hi + lo) / 2)[:, None] * rots[:, :, 1]
+    keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= g.max_width - 2 * g.open_clearance)
+    if not keep.any():
+        return []
+    rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]
+
+    # -- the open fingers and the palm must not hit observed points
+    hits = collision_counts(scene, rots, centres, widths, g, cfg.chunk)
+    keep = hits == 0
+    rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]
+    top = np.clip(-(rots[:, :, 0] @ up), 0.0, 1.0)
+    narrow = 1.0 - widths / (g.max_width - 2 * g.open_clearance)
+    score = cfg.w_top * top + cfg.w_antipodal * quality + cfg.w_narrow * narrow
+    return [
+        Grasp(
+            rots[i].copy(),
+            centres[i].copy(),
+            float(widths[i]),
+            float(score[i]),
+            source="antipodal" if kinds[i] == 0 else "enclosure",
+        )
+        for i in range(len(rots))
+    ]

@@ -1,0 +1,147 @@
+"""RGB-D + a 2-D contact point -> the grasp to execute (Robo-ABC Sec. 3.4), as one call.
+
+Shared by the simulated closed loop (``pipeline``) and the HTTP API: point cloud ->
+p* -> candidates (built-in antipodal sampler, or the caller's GraspGroup array) ->
+nearest feasible grasp. Times each stage.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from abc_memory.errors import InputError
+from runtime.grasp.candidates import Grasp, GripperConfig, SamplerConfig, from_graspnet, sample_antipodal
+from runtime.grasp.pointcloud import Camera, PointCloudConfig, contact_point_3d, object_cloud, subsample
+from runtime.grasp.select import SelectConfig, select_grasp
+
+
+@dataclass(frozen=True)
+class GraspConfig:
+    """Everything the grasp step needs; the table at world z = 0 when a world frame is known."""
+
+    cloud: PointCloudConfig = PointCloudConfig()
+    sampler: SamplerConfig = SamplerConfig()
+    select: SelectConfig = SelectConfig()
+    gripper: GripperConfig = GripperConfig()
+    scene_stride: int = 2  # every n-th pixel of the whole view feeds the collision check
+    scene_radius: float = 0.2  # ... within this distance of the object cloud's centre
+
+
+@dataclass
+class GraspPlan:
+    grasp: Grasp | None
+    contact_2d: tuple[float, float]
+    contact_3d: np.ndarray | None
+    contact_pixel: tuple[int, int] | None
+    counts: dict
+    timings: dict
+    reason: str = ""
+    world_frame: bool = True
+    ik_error: dict | None = None
+    candidate_source: str = "antipodal"
+
+    def to_json(self) -> dict:
+        return {
+            "grasp": None if self.grasp is None else self.grasp.to_json(),
+            "contact_point_2d": [round(float(v), 3) for v in self.contact_2d],
+            "contact_point_3d": None if self.contact_3d is None else np.round(self.contact_3d, 5).tolist(),
+            "contact_pixel": None if self.contact_pixel is None else list(self.contact_pixel),
+            "frame": "world" if self.world_frame else "camera",
+            "candidates": self.counts,
+            "candidate_source": self.candidate_source,
+            "ik_error": self.ik_error,
+            "timings_s": {k: round(float(v), 6) for k, v in self.timings.items()},
+            "reason": self.reason,
+        }
+
+
+@dataclass
+class GraspPlanner:
+    """Holds the config and a lazily started IK checker (one private PyBullet client)."""
+
+    config: GraspConfig = field(default_factory=GraspConfig)
+    kinematics: object | None = None
+    check_ik: bool = True
+
+    def __post_init__(self):
+        self._lock = threading.Lock()
+
+    def _kin(self):
+        if not self.check_ik:
+            return None
+        if self.kinematics is None:
+            from runtime.sim.panda import PandaKinematics
+
+            self.kinematics = PandaKinematics()
+        return self.kinematics
+
+    def plan(
+        self,
+        depth: np.ndarray,
+        camera: Camera,
+        point_2d,
+        box=None,
+        mask=None,
+        candidates=None,
+    ) -> GraspPlan:
+        """``candidates``: None (built-in sampler), a list of :class:`Grasp`, or an N x 17 array."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        cloud = object_cloud(depth, camera, mask=mask, box=box, cfg=cfg.cloud)
+        world = cloud.world_frame
+        p_star, pix = contact_point_3d(point_2d, depth, camera, cloud, cfg.cloud)
+        scene = object_cloud(depth, camera, cfg=cfg.cloud) if cfg.scene_stride else None
+        scene_pts = None
+        if scene is not None:
+            sp = scene.points[:: max(cfg.scene_stride, 1)]
+            centre = cloud.points.mean(0)
+            scene_pts = sp[np.linalg.norm(sp - centre, axis=1) <= cfg.scene_radius]
+        t1 = time.perf_counter()
+        # Without a world frame the "up" direction is towards the camera and no table is known.
+        up = np.array([0.0, 0.0, 1.0]) if world else np.array([0.0, 0.0, -1.0])
+        sampler = cfg.sampler if world else _replace(cfg.sampler, table_z=None)
+        select_cfg = cfg.select if world else _replace(cfg.select, table_z=None, check_ik=False)
+        source = "antipodal"
+        if candidates is None:
+            grasps = sample_antipodal(subsample(cloud, cfg.cloud), scene_pts, p_star, up, sampler, cfg.gripper)
+        elif isinstance(candidates, list) and all(isinstance(g, Grasp) for g in candidates):
+            grasps, source = candidates, "given"
+        else:
+            grasps, source = from_graspnet(candidates, gripper=cfg.gripper), "graspnet"
+        t2 = time.perf_counter()
+        with self._lock:
+            sel = select_grasp(grasps, p_star, scene_pts, self._kin() if select_cfg.check_ik else None, up,
+                               select_cfg, cfg.gripper)
+        t3 = time.perf_counter()
+        return GraspPlan(
+            grasp=sel.grasp,
+            contact_2d=(float(point_2d[0]), float(point_2d[1])),
+            contact_3d=p_star,
+            contact_pixel=pix,
+            counts=sel.counts,
+            timings={"pointcloud": t1 - t0, "candidates": t2 - t1, "select": t3 - t2, "grasp_total": t3 - t0},
+            reason=sel.reason,
+            world_frame=world,
+            ik_error=sel.ik_error,
+            candidate_source=source,
+        )
+
+
+def _replace(cfg, **kw):
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
+
+
+def check_point(point_2d, width: int, height: int) -> tuple[float, float]:
+    try:
+        x, y = (float(v) for v in point_2d)
+    except (TypeError, ValueError):
+        raise InputError("point must be two numbers (x, y)") from None
+    if not (np.isfinite([x, y]).all() and 0 <= x < width and 0 <= y < height):
+        raise InputError(f"point ({x}, {y}) lies outside the {width}x{height} image")
+    return x, y

@@ -1,0 +1,122 @@
+"""Grasp selection (Robo-ABC Sec. 3.4): g* = argmin ||t(g) - p*|| over feasible candidates.
+
+Feasible means, in the order checked (cheap first):
+1. width <= ``max_width`` (0.08 m, the Franka hand's opening) and > 0;
+2. the approach is not from below the table: approach . up <= ``max_approach_up``;
+3. the open fingers and the palm stay ``table_margin`` above the table top (world z);
+4. no observed scene point inside the open fingers' sweep or the palm (when a cloud is given);
+5. the grasp and the pre-grasp pose are reachable by IK within tolerance (a Panda in a
+   private PyBullet client), checked lazily, nearest candidate first, so only a few IK
+   solves run.
+t(g) is compared the way the paper compares AnyGrasp's output: graspnet's translation is
+the point where the gripper meets the object surface, with the fingertips ``depth``
+further in. Our translation is the fingertip midpoint, so t(g) = translation -
+depth * approach, with the candidate's own depth (GraspGroup column 3) or
+``reference_depth`` (= the sampler's ``grasp_depth``). p* is a surface point too, so
+this keeps a top-down grasp centred under p* from losing to a slanted one that merely
+ends nearer the surface. ``score_weight`` (metres per unit score) lets a better-scored
+grasp win over a slightly nearer one; 0 is the paper's pure nearest rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.grasp.candidates import (
+    Grasp,
+    GripperConfig,
+    collision_counts,
+    table_clearance,
+    to_panda_rotation,
+)
+
+
+@dataclass(frozen=True)
+class SelectConfig:
+    max_width: float = 0.08
+    max_approach_up: float = 0.1  # approach . world-up above this is "from below"
+    table_z: float | None = 0.0
+    table_margin: float = 0.003
+    check_collisions: bool = True
+    check_ik: bool = True
+    pregrasp_distance: float = 0.10
+    max_ik_checks: int = 40
+    score_weight: float = 0.03
+    reference_depth: float = 0.015
+    open_clearance: float = 0.012
+
+
+@dataclass
+class Selection:
+    grasp: Grasp | None
+    distance: float | None
+    counts: dict  # candidates surviving each check
+    reason: str = ""
+    ik_error: dict | None = None
+
+
+def select_grasp(
+    candidates: list[Grasp],
+    p_star: np.ndarray,
+    scene_points: np.ndarray | None = None,
+    kinematics=None,
+    up: np.ndarray = np.array([0.0, 0.0, 1.0]),
+    cfg: SelectConfig = SelectConfig(),
+    gripper: GripperConfig = GripperConfig(),
+) -> Selection:
+    """Pick the feasible grasp nearest to p*; ``kinematics.reachable(pos, panda_rot)`` does IK."""
+    counts = {"candidates": len(candidates)}
+    if not candidates:
+        return Selection(None, None, counts, "no grasp candidates")
+    rots = np.stack([np.asarray(g.rotation, float) for g in candidates])
+    ts = np.stack([np.asarray(g.translation, float) for g in candidates])
+    widths = np.array([float(g.width) for g in candidates])
+    scores = np.array([float(g.score) for g in candidates])
+    up = np.asarray(up, float) / np.linalg.norm(up)
+
+    ok = (widths > 0) & (widths <= cfg.max_width)
+    counts["width"] = int(ok.sum())
+    ok &= rots[:, :, 0] @ up <= cfg.max_approach_up
+    counts["approach"] = int(ok.sum())
+    opening = np.minimum(widths + 2 * cfg.open_clearance, cfg.max_width)
+    if cfg.table_z is not None and ok.any():
+        clear = np.full(len(candidates), -np.inf)
+        idx = np.nonzero(ok)[0]
+        clear[idx] = table_clearance(rots[idx], ts[idx], opening[idx], gripper, cfg.table_z)
+        ok &= clear >= cfg.table_margin
+    counts["table"] = int(ok.sum())
+    if cfg.check_collisions and scene_points is not None and ok.any():
+        idx = np.nonzero(ok)[0]
+        hits = collision_counts(np.asarray(scene_points, float), rots[idx], ts[idx], widths[idx], gripper)
+        ok[idx[hits > 0]] = False
+    counts["collision"] = int(ok.sum())
+    if not ok.any():
+        return Selection(None, None, counts, "no candidate passes the width/approach/table/collision checks")
+
+    depth = np.array([float(g.info.get("depth", cfg.reference_depth)) for g in candidates])
+    refs = ts - depth[:, None] * rots[:, :, 0]
+    dist = np.linalg.norm(refs - np.asarray(p_star, float), axis=1)
+    cost = dist - cfg.score_weight * scores
+    order = [i for i in np.argsort(cost, kind="stable") if ok[i]]
+    if not cfg.check_ik or kinematics is None:
+        i = order[0]
+        counts["ik"] = None
+        return Selection(candidates[i], float(dist[i]), counts)
+    tried = 0
+    for i in order[: cfg.max_ik_checks]:
+        tried += 1
+        r = to_panda_rotation(rots[i])
+        reach, _, perr, rerr = kinematics.reachable(ts[i], r)
+        if not reach:
+            continue
+        reach_pre, _, perr2, rerr2 = kinematics.reachable(ts[i] - cfg.pregrasp_distance * rots[i][:, 0], r)
+        if reach_pre:
+            counts["ik_checked"] = tried
+            return Selection(
+                candidates[i], float(dist[i]), counts,
+                ik_error={"grasp_m": round(perr, 5), "grasp_rad": round(rerr, 4), "pregrasp_m": round(perr2, 5)},
+            )
+    counts["ik_checked"] = tried
+    return Selection(None, None, counts, f"none of the {tried} nearest feasible grasps is reachable by IK")

@@ -1,0 +1,1 @@
+"""The PyBullet (DIRECT) Franka Panda scene: grasp execution, scoring and video recording."""

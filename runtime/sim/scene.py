@@ -1,0 +1,337 @@
+"""The PyBullet grasp scene: table, Franka Panda, one object; grasp execution and scoring.
+
+Execution (all at 240 Hz, position control, deterministic in DIRECT mode):
+home -> pre-grasp (``pregrasp_distance`` back along the approach, joint-space move)
+-> straight-line approach -> close the fingers with ``finger_force`` -> lift
+``lift_height`` straight up -> hold ``hold_time``. For an object fixed to the world
+(drawer, door handle) the lift is replaced by a horizontal pull of ``pull_distance``
+(:func:`pull_direction`).
+
+Scoring:
+- lift success (free objects): the object's base rose at least ``success_height`` and
+  both fingers touch it at the end of the hold;
+- pull success (fixed objects: drawer on its slide, door on its hinge): both fingers still
+  touch the affordance part after the pull and the part moved at least ``pull_success``
+  — fixed handles are scored on a real close-and-pull, not on the point alone (reported
+  under ``lift_success`` with ``mode = "pull"``);
+- affordance hit: at the first simulation step with any finger-object contact, at least
+  ``hit_fraction`` of those contacts lie on the object's affordance links.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from runtime.grasp.candidates import Grasp, to_panda_rotation
+from runtime.sim.panda import FINGER_LINKS, Panda, PandaConfig
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Simulation and grasp-execution parameters (times in seconds, lengths in metres)."""
+
+    timestep: float = 1.0 / 240.0
+    gravity: float = -9.81
+    table_size: tuple[float, float, float] = (1.6, 1.6, 0.05)  # x, y, thickness
+    table_centre_xy: tuple[float, float] = (0.5, 0.0)
+    table_friction: float = 0.8
+    settle_time: float = 0.25
+    move_time: float = 1.0
+    pregrasp_distance: float = 0.10
+    hover_height: float = 0.12  # the joint-space move ends this far above the pre-grasp, then descends
+    approach_time: float = 1.0
+    close_time: float = 0.6
+    lift_height: float = 0.15
+    lift_time: float = 1.0
+    hold_time: float = 1.0
+    pull_distance: float = 0.10
+    success_height: float = 0.10
+    # Bullet's point contacts have no torsional friction; a finger pad's contact patch has.
+    # Combined coefficient (metres) = finger's * object's, so the object's is set to 1.
+    pad_torsional_friction: float = 0.01
+    pull_success: float = 0.03  # metres the handle must move with the pull
+    hit_fraction: float = 0.5
+    ik_every: int = 4  # Cartesian segments re-solve IK every this many steps
+    open_clearance: float = 0.012  # pre-shape: fingers open this much wider than the grasp per side
+    video_fps: int = 30
+    video_size: tuple[int, int] = (320, 240)
+    panda: PandaConfig = PandaConfig()
+
+
+@dataclass
+class SimObject:
+    body_id: int
+    affordance_links: tuple[int, ...]
+    fixed: bool = False
+    link_names: dict = field(default_factory=dict)
+
+
+@dataclass
+class SimResult:
+    """What happened when the grasp was executed."""
+
+    executed: bool
+    lift_success: bool
+    affordance_hit: bool
+    mode: str  # "lift" or "pull"
+    first_contact_links: list[int]
+    first_contact_phase: str | None
+    object_rise: float
+    pull_motion: float
+    fingers_in_contact: bool
+    ik_error: dict
+    sim_time: float
+    reason: str = ""
+    frames: int = 0
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        for k in ("object_rise", "pull_motion", "sim_time"):
+            d[k] = round(float(d[k]), 5)
+        return d
+
+
+def pull_direction(approach: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Horizontal pull for a fixed handle: back along the approach when it is mostly
+    horizontal (a handle taken from the front), else towards the robot base."""
+    back = -np.array([approach[0], approach[1], 0.0])
+    if np.linalg.norm(back) < 0.5:
+        back = -np.array([centre[0], centre[1], 0.0])
+    return back / max(np.linalg.norm(back), 1e-9)
+
+
+class _Recorder:
+    """Renders the scene camera every few steps into an MP4 (``mp4v``)."""
+
+    def __init__(self, p, client, path, view, proj, fps, size, timestep):
+        import cv2
+
+        self.p, self.client, self.view, self.proj = p, client, view, proj
+        self.size = size
+        self.every = max(int(round(1.0 / (fps * timestep))), 1)
+        self.writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+        if not self.writer.isOpened():
+            from abc_memory.errors import UserError
+
+            raise UserError(f"{path}: cannot open an mp4v video writer here")
+        self.count = 0
+        self.step = 0
+
+    def render(self, size=None):
+        w, h = size or self.size
+        img = self.p.getCameraImage(
+            w, h, viewMatrix=self.view, projectionMatrix=self.proj, renderer=self.p.ER_TINY_RENDERER,
+            physicsClientId=self.client,
+        )[2]
+        return np.asarray(img, np.uint8).reshape(h, w, 4)[:, :, :3]
+
+    def tick(self):
+        if self.step % self.every == 0:
+            import cv2
+
+            self.writer.write(cv2.cvtColor(self.render(), cv2.COLOR_RGB2BGR))
+            self.count += 1
+        self.step += 1
+
+    def close(self):
+        self.writer.release()
+
+
+class GraspScene:
+    """A DIRECT PyBullet world with the table (top at z = 0) and the Panda at the origin."""
+
+    def __init__(self, cfg: SimConfig = SimConfig()):
+        import pybullet as p
+
+        self.p = p
+        self.cfg = cfg
+        self.client = p.connect(p.DIRECT)
+        p.resetSimulation(physicsClientId=self.client)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=cfg.timestep, numSolverIterations=150, deterministicOverlappingPairs=1,
+            physicsClientId=self.client,
+        )
+        p.setGravity(0, 0, cfg.gravity, physicsClientId=self.client)
+        sx, sy, sz = cfg.table_size
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=[sx / 2, sy / 2, sz / 2], physicsClientId=self.client)
+        vis = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[sx / 2, sy / 2, sz / 2], rgbaColor=[0.62, 0.5, 0.38, 1], physicsClientId=self.client
+        )
+        self.table = p.createMultiBody(
+            0, col, vis, [cfg.table_centre_xy[0], cfg.table_centre_xy[1], -sz / 2], physicsClientId=self.client
+        )
+        p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=self.client)
+        self.robot = Panda(self.client, cfg.panda)
+        self.obj: SimObject | None = None
+
+    def close(self) -> None:
+        try:
+            self.p.disconnect(self.client)
+        except Exception:
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # ---------------------------------------------------------------- set-up
+    def add_object(self, spawn: Callable[[int], SimObject]) -> SimObject:
+        """``spawn(client_id) -> SimObject`` creates the object in this client."""
+        self.obj = spawn(self.client)
+        p = self.p
+        for link in range(-1, p.getNumJoints(self.obj.body_id, physicsClientId=self.client)):
+            p.changeDynamics(self.obj.body_id, link, spinningFriction=1.0, physicsClientId=self.client)
+        for link in FINGER_LINKS:
+            p.changeDynamics(self.robot.body, link, spinningFriction=self.cfg.pad_torsional_friction,
+                             physicsClientId=self.client)
+        return self.obj
+
+    def _step(self, n: int, rec: _Recorder | None, on_step=None) -> None:
+        for _ in range(n):
+            self.p.stepSimulation(physicsClientId=self.client)
+            if on_step is not None:
+                on_step()
+            if rec is not None:
+                rec.tick()
+
+    def _finger_contacts(self, link_filter=None) -> list[tuple[int, int]]:
+        """(finger link, object link) for every current finger-object contact."""
+        out = []
+        for c in self.p.getContactPoints(bodyA=self.robot.body, bodyB=self.obj.body_id, physicsClientId=self.client):
+            if c[3] in FINGER_LINKS and (link_filter is None or c[4] in link_filter):
+                out.append((c[3], c[4]))
+        return out
+
+    def _affordance_position(self) -> np.ndarray:
+        """World position of the first affordance link (the base if it is the base)."""
+        links = self.obj.affordance_links or (-1,)
+        if links[0] == -1:
+            return np.array(self.p.getBasePositionAndOrientation(self.obj.body_id, physicsClientId=self.client)[0])
+        return np.array(self.p.getLinkState(self.obj.body_id, links[0], physicsClientId=self.client)[0])
+
+    def render(self, view, proj, width: int, height: int) -> np.ndarray:
+        img = self.p.getCameraImage(
+            width, height, viewMatrix=view, projectionMatrix=proj, renderer=self.p.ER_TINY_RENDERER,
+            physicsClientId=self.client,
+        )[2]
+        return np.asarray(img, np.uint8).reshape(height, width, 4)[:, :, :3]
+
+    # ---------------------------------------------------------------- execution
+    def _cartesian(self, start, end, rot_panda, duration, rec, on_step=None):
+        """Move the grasp target along a straight line, re-solving IK every few steps."""
+        steps = max(int(round(duration / self.cfg.timestep)), 1)
+        seg = self.cfg.ik_every
+        for s in range(0, steps, seg):
+            a = min((s + seg) / steps, 1.0)
+            target = (1 - a) * np.asarray(start) + a * np.asarray(end)
+            q, _, _ = self.robot.ik(target, rot_panda, rest=self.robot.arm_q())
+            self.robot.hold_arm(q)
+            self._step(min(seg, steps - s), rec, on_step)
+
+    def execute(self, grasp: Grasp, video_path=None, camera: dict | None = None) -> SimResult:
+        """Run the grasp on the object added with :meth:`add_object` and score it."""
+        cfg, p = self.cfg, self.p
+        assert self.obj is not None, "add_object() first"
+        rec = None
+        if video_path is not None and camera is not None:
+            w, h = cfg.video_size
+            proj = camera["projection_matrix"]
+            rec = _Recorder(p, self.client, video_path, camera["view_matrix"], proj, cfg.video_fps, (w, h), cfg.timestep)
+        try:
+            return self._execute(grasp, rec)
+        finally:
+            if rec is not None:
+                rec.close()
+
+    def _execute(self, grasp: Grasp, rec) -> SimResult:
+        cfg, p, robot, obj = self.cfg, self.p, self.robot, self.obj
+        rot = to_panda_rotation(grasp.rotation)
+        approach = np.asarray(grasp.rotation)[:, 0]
+        centre = np.asarray(grasp.translation, float)
+        pre = centre - cfg.pregrasp_distance * approach
+        opening = float(min(grasp.width + 2 * cfg.open_clearance, 0.08))
+        robot.reset(cfg.panda.home, opening)
+        self._step(int(cfg.settle_time / cfg.timestep), rec)
+        base0 = np.array(p.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)[0])
+        aff0 = self._affordance_position()
+
+        hover = pre + np.array([0.0, 0.0, cfg.hover_height])
+        q_hover, _, _ = robot.ik(hover, rot)
+        q_pre, e_pre, r_pre = robot.ik(pre, rot, rest=q_hover)
+        if e_pre > cfg.panda.ik_pos_tol or r_pre > cfg.panda.ik_rot_tol:
+            q_pre, e_pre, r_pre = robot.ik(pre, rot)
+        q_grasp, e_g, r_g = robot.ik(centre, rot, rest=q_pre)
+        ik_error = {"pregrasp_m": round(e_pre, 5), "grasp_m": round(e_g, 5), "pregrasp_rad": round(r_pre, 4),
+                    "grasp_rad": round(r_g, 4)}
+        tol_p, tol_r = cfg.panda.ik_pos_tol, cfg.panda.ik_rot_tol
+        if e_pre > tol_p or e_g > tol_p or r_pre > tol_r or r_g > tol_r:
+            return SimResult(False, False, False, "pull" if obj.fixed else "lift", [], None, 0.0, 0.0, False,
+                             ik_error, 0.0, reason="grasp or pre-grasp pose not reachable by IK",
+                             frames=rec.count if rec else 0)
+
+        first: dict = {"links": [], "phase": None}
+        phase = {"name": "move"}
+
+        def watch():
+            if first["phase"] is None:
+                cs = self._finger_contacts()
+                if cs:
+                    first["links"] = [c[1] for c in cs]
+                    first["phase"] = phase["name"]
+
+        # move in joint space to above the pre-grasp, then straight down to it
+        q0 = robot.arm_q()
+        steps = int(round(cfg.move_time / cfg.timestep))
+        for s in range(0, steps, cfg.ik_every):
+            a = min((s + cfg.ik_every) / steps, 1.0)
+            a = 0.5 - 0.5 * np.cos(np.pi * a)
+            robot.hold_arm((1 - a) * q0 + a * q_hover)
+            self._step(min(cfg.ik_every, steps - s), rec, watch)
+        self._cartesian(hover, pre, rot, cfg.approach_time / 2, rec, watch)
+        phase["name"] = "approach"
+        self._cartesian(pre, centre, rot, cfg.approach_time, rec, watch)
+        phase["name"] = "close"
+        robot.set_fingers(0.0)
+        self._step(int(round(cfg.close_time / cfg.timestep)), rec, watch)
+
+        if obj.fixed:
+            phase["name"] = "pull"
+            back = pull_direction(approach, centre)
+            self._cartesian(centre, centre + cfg.pull_distance * back, rot, cfg.lift_time, rec, watch)
+        else:
+            phase["name"] = "lift"
+            top = centre + np.array([0.0, 0.0, cfg.lift_height])
+            self._cartesian(centre, top, rot, cfg.lift_time, rec, watch)
+        phase["name"] = "hold"
+        self._step(int(round(cfg.hold_time / cfg.timestep)), rec, watch)
+
+        base1 = np.array(p.getBasePositionAndOrientation(obj.body_id, physicsClientId=self.client)[0])
+        contacts = self._finger_contacts()
+        fingers = {c[0] for c in contacts}
+        both = set(FINGER_LINKS) <= fingers
+        rise = float(base1[2] - base0[2])
+        aff_links = set(obj.affordance_links)
+        hits = [link for link in first["links"] if link in aff_links]
+        hit = bool(first["links"]) and len(hits) / len(first["links"]) >= cfg.hit_fraction
+        pull = 0.0
+        if obj.fixed:
+            pull = float(np.linalg.norm(self._affordance_position() - aff0))
+            on_part = {c[0] for c in self._finger_contacts(aff_links)}
+            success = set(FINGER_LINKS) <= on_part and pull >= cfg.pull_success
+            mode = "pull"
+        else:
+            success = both and rise >= cfg.success_height
+            mode = "lift"
+        reason = "" if success else ("fingers lost the object" if not both else "object not raised/pulled enough")
+        sim_time = (
+            cfg.settle_time + cfg.move_time + 1.5 * cfg.approach_time + cfg.close_time + cfg.lift_time + cfg.hold_time
+        )
+        return SimResult(
+            True, bool(success), hit, mode, sorted(set(first["links"])), first["phase"], rise, pull, both, ik_error,
+            sim_time, reason=reason, frames=rec.count if rec else 0,
+        )

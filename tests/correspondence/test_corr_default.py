@@ -1,0 +1,141 @@
+"""The weight-free default backend: geometry, exactness of the variant shortcut, errors."""
+
+import numpy as np
+import pytest
+
+from abc_memory.errors import InputError, UserError
+from runtime.correspondence import CorrespondenceResult, get_backend
+from runtime.correspondence.default import (
+    DaisyConfig,
+    DefaultConfig,
+    _daisy_layers,
+    _daisy_sparse,
+    _variant_layers,
+    estimate_foreground,
+)
+from runtime.correspondence.synthetic import apply_affine, points_near, render_object, warp_pair
+from runtime.correspondence.variants import VARIANT_NAMES, transform_image, transform_points
+
+
+@pytest.fixture(scope="module")
+def backend():
+    return get_backend("default")
+
+
+@pytest.fixture(scope="module")
+def mug():
+    return render_object("mug", seed=3, angle_deg=20, scale=1.0, flip=False)
+
+
+def _pts(obj, seed=0):
+    return points_near(obj.contact, 5, 4.0, seed=seed, shape=obj.rgb.shape)
+
+
+def test_result_unpacks_as_three_and_names_its_variant(backend, mug):
+    pts = _pts(mug)
+    res = backend.map_points(mug.rgb, pts, mug.rgb, return_maps=True)
+    assert isinstance(res, CorrespondenceResult)
+    tp, sim, maps = res
+    assert tp.dtype == np.float32 and tp.shape == (5, 2)
+    assert maps.dtype == np.float32 and maps.shape == (5, *mug.rgb.shape[:2])
+    assert res.variant in VARIANT_NAMES and set(res.variant_scores) == set(VARIANT_NAMES)
+    assert sim == pytest.approx(max(res.variant_scores.values()))
+    assert backend.id == "default-daisy-v1" == res.backend_id
+
+
+def test_self_map_returns_the_same_points(backend, mug):
+    pts = _pts(mug)
+    res = backend.map_points(mug.rgb, pts, mug.rgb, return_maps=True)
+    assert res.variant == "rot0"
+    assert np.abs(res.target_points - pts).max() <= 2.0
+    assert res.similarity > 0.95
+    # The maps peak where the points went.
+    for j in range(5):
+        y, x = np.unravel_index(np.argmax(res.maps[j]), res.maps[j].shape)
+        assert np.hypot(x - res.target_points[j, 0], y - res.target_points[j, 1]) <= 2.5
+
+
+@pytest.mark.parametrize("name", ["rot90", "flip_rot0", "flip_rot270"])
+def test_exact_rotation_or_flip_of_the_target_is_undone(backend, mug, name):
+    pts = _pts(mug, seed=1)
+    target = transform_image(mug.rgb, name)
+    truth = transform_points(pts, mug.rgb.shape, name)
+    res = backend.map_points(mug.rgb, pts, target)
+    assert res.variant == name
+    assert np.abs(res.target_points - truth).max() <= 2.0
+
+
+@pytest.mark.parametrize("cat,seed", [("pan", 1), ("knife", 2), ("hammer", 3), ("mug", 4)])
+def test_warped_pairs_map_close_to_the_truth(backend, cat, seed):
+    obj = render_object(cat, seed=seed)
+    pts = _pts(obj, seed)
+    target, M = warp_pair(obj, seed=seed + 10)
+    truth = apply_affine(M, pts)
+    err = np.linalg.norm(backend.map_points(obj.rgb, pts, target).target_points - truth, axis=1).mean()
+    assert err <= 0.06 * max(target.shape[:2]), err
+
+
+def test_same_inputs_same_outputs(backend):
+    obj = render_object("pan", seed=7)
+    other = render_object("hammer", seed=8)
+    a = backend.map_points(obj.rgb, _pts(obj), other.rgb, return_maps=True)
+    b = backend.map_points(obj.rgb.copy(), _pts(obj), other.rgb.copy(), return_maps=True)
+    assert np.array_equal(a.target_points, b.target_points) and a.similarity == b.similarity
+    assert np.array_equal(a.maps, b.maps) and a.variant == b.variant
+
+
+def test_one_filter_pass_serves_all_variants_exactly():
+    """The shortcut (variants read off the source's filtered maps with permuted
+    orientation channels) equals filtering each variant image."""
+    rng = np.random.default_rng(0)
+    import cv2
+
+    grey = cv2.GaussianBlur(rng.random((48, 48)).astype(np.float32), (0, 0), 1.5)
+    dc = DaisyConfig(radius=9.0)
+    layers = _daisy_layers(grey[None], dc, 1.0)
+    pts = np.array([[10.0, 12.0], [30.5, 7.25], [24.0, 40.0]], np.float32)
+    for name in VARIANT_NAMES:
+        direct = _daisy_layers(transform_image(grey, name)[None], dc, 1.0)
+        for a, b in zip(direct, _variant_layers(layers, name, dc.orientations)):
+            np.testing.assert_allclose(a, b, atol=1e-5)
+        vp = transform_points(pts, (48, 48), name)
+        np.testing.assert_allclose(_daisy_sparse(layers, 0, dc, vp, name), _daisy_sparse(direct, 0, dc, vp), atol=1e-4)
+
+
+def test_foreground_mask_finds_the_object():
+    obj = render_object("pan", seed=5)
+    body = obj.object_mask
+    fg = estimate_foreground(obj.rgb) > 0.5
+    iou = (fg & body).sum() / (fg | body).sum()
+    assert iou > 0.8, iou
+    assert not fg[0, 0] and fg[obj.handle_mask].mean() > 0.8
+
+
+def test_no_variants_config_only_tries_rot0(mug):
+    b = get_backend("default", config=DefaultConfig(variants=("rot0",)))
+    res = b.map_points(mug.rgb, _pts(mug), transform_image(mug.rgb, "rot180"))
+    assert list(res.variant_scores) == ["rot0"] and res.variant == "rot0"
+
+
+def test_bad_inputs_say_what_is_wrong(backend, mug):
+    with pytest.raises(InputError, match="source image.*uint8"):
+        backend.map_points(mug.rgb.astype(np.float32), [[1, 1]], mug.rgb)
+    with pytest.raises(InputError, match="target image.*shape"):
+        backend.map_points(mug.rgb, [[1, 1]], mug.rgb[..., 0])
+    with pytest.raises(InputError, match="outside"):
+        backend.map_points(mug.rgb, [[1, 1], [1e4, 2]], mug.rgb)
+    with pytest.raises(InputError, match=r"shape \[N, 2\]"):
+        backend.map_points(mug.rgb, np.zeros((0, 2)), mug.rgb)
+    with pytest.raises(InputError, match="NaN"):
+        backend.map_points(mug.rgb, [[np.nan, 1]], mug.rgb)
+    with pytest.raises(InputError, match="too small"):
+        backend.map_points(mug.rgb, [[1, 1]], np.zeros((2, 9, 3), np.uint8))
+
+
+def test_get_backend_refuses_unknown_names_and_options():
+    with pytest.raises(UserError, match="unknown correspondence backend 'sift'"):
+        get_backend("sift")
+    with pytest.raises(UserError, match="weight-free"):
+        get_backend("default", model_path="/somewhere")
+    with pytest.raises(UserError, match="no option"):
+        get_backend("default", colour=True)

@@ -1,0 +1,136 @@
+"""The built-in detector on OpenCV-drawn tabletop clips (and on synthetic clips when the generator exists)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from tabletop import clip, draw_hand, draw_object, table  # noqa: E402
+
+from abc_memory.detections import DETECTOR_IDS, match_hands_to_objects  # noqa: E402
+from abc_memory.detections.builtin import BuiltinDetector, BuiltinDetectorConfig, skin_mask  # noqa: E402
+
+
+def iou(a, b) -> float:
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    if w <= 0 or h <= 0:
+        return 0.0
+    i = w * h
+    return i / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - i)
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_static_object_contact_side_boxes(side):
+    frames, truth = clip(n=12, side=side)
+    dets = BuiltinDetector().detect(frames)
+    assert sorted(dets) == list(range(12))
+    for i, t in enumerate(truth):
+        d = dets[i]
+        assert (d.width, d.height) == (320, 240)
+        assert len(d.hands) == 1, i
+        hand = d.hands[0]
+        assert hand.side == side
+        cx, cy = t["hand_centre"]
+        assert abs(hand.centre[0] - cx) < 12 and abs(hand.centre[1] - (cy - 6)) < 12
+        assert hand.in_object_contact == t["contact"], i
+        assert any(iou(o.box, t["object_box"]) > 0.8 for o in d.objects), i
+        if t["contact"]:
+            assert hand.state == "portable_object"
+            obj = match_hands_to_objects(d)[0][1]
+            assert obj is not None and iou(obj.box, t["object_box"]) > 0.8
+            # offset points from the hand towards the object
+            assert hand.offset[1] < 0
+
+
+@pytest.mark.parametrize("pan", [False, True])
+def test_moving_object_found_by_motion(pan):
+    frames, truth = clip(n=24, move=True, pan=pan)
+    det = BuiltinDetector()
+    dets = det.detect(frames)
+    states = [d.hands[0].in_object_contact for d in (dets[i] for i in range(24))]
+    onset = states.index(True)
+    true_onset = [t["contact"] for t in truth].index(True)
+    assert abs(onset - true_onset) <= det.config.grasp_lead_frames
+    assert all(states[onset:])  # stays in contact while the object is carried
+    # before anything moves, the object box is where the object stands
+    first = dets[0].objects
+    assert first and first[0].box[0] == pytest.approx(truth[0]["object_box"][0], abs=6)
+    assert first[0].box[1] <= truth[0]["object_box"][1] + 6
+
+
+def test_contact_type_rules_and_override():
+    rng = np.random.default_rng(3)
+    img = table(rng, 320, 240)
+    draw_object(img, (0, 20, 200, 150))  # touches the border and is large: furniture
+    draw_hand(img, (120, 175))
+    det = BuiltinDetector(BuiltinDetectorConfig(use_motion=False)).detect_frame(img)
+    assert det.hands and det.hands[0].state == "stationary_object"
+    forced = BuiltinDetector(BuiltinDetectorConfig(contact_type="portable_object")).detect_frame(img)
+    assert forced.hands[0].state == "portable_object"
+    with pytest.raises(ValueError, match="contact_type"):
+        BuiltinDetector(BuiltinDetectorConfig(contact_type="held"))
+
+
+def test_two_hands_and_no_hands():
+    rng = np.random.default_rng(5)
+    img = table(rng, 320, 240)
+    draw_hand(img, (80, 150), side="left", sleeve=(40, 120, 40))
+    draw_hand(img, (240, 150), side="right")
+    d = BuiltinDetector().detect_frame(img)
+    assert sorted(h.side for h in d.hands) == ["left", "right"]
+    left = next(h for h in d.hands if h.side == "left")
+    assert left.centre[0] < 160
+    empty = BuiltinDetector().detect_frame(table(rng, 320, 240))
+    assert empty.hands == ()
+    assert not skin_mask(table(rng, 64, 64)).any()
+
+
+def test_deterministic_and_full_resolution():
+    frames, _ = clip(n=10)
+    big = [np.repeat(np.repeat(f, 2, axis=0), 2, axis=1) for f in frames]  # 640x480: processed at 320
+    a = BuiltinDetector().detect(big)
+    b = BuiltinDetector().detect(big)
+    assert a == b
+    small = BuiltinDetector().detect(frames)
+    assert a[9].width == 640 and a[9].hands[0].box[2] == pytest.approx(2 * small[9].hands[0].box[2], abs=4)
+    assert BuiltinDetector.id == DETECTOR_IDS["builtin"]
+
+
+def test_accepts_frame_source_tuples():
+    frames, _ = clip(n=8)
+    as_tuples = [(i + 10, i / 30, f) for i, f in enumerate(frames)]
+    d = BuiltinDetector().detect(as_tuples)
+    assert sorted(d) == list(range(10, 18)) and d[10].frame == 10
+
+
+def test_on_synthetic_clip(tmp_path):
+    clips = pytest.importorskip("abc_memory.synth.clips")
+    from abc_memory.detections.jsonl import load_jsonl
+    from abc_memory.sources import open_source
+
+    config = clips.ClipConfig(duration_s=1.5)
+    try:
+        d = clips.render_clip("mug", 11, tmp_path / "mug_000", "mug_000", ("mp4",), config)
+    except TypeError:  # pragma: no cover - generator API changed
+        pytest.skip("render_clip signature changed")
+    gt = load_jsonl(d / "detections.jsonl")
+    with open_source(d / "video.mp4") as src:
+        dets = BuiltinDetector().detect(src)
+    hand_ious = [
+        iou(gt[f].hands[0].box, max(dets[f].hands, key=lambda h: iou(h.box, gt[f].hands[0].box)).box)
+        for f in gt
+        if gt[f].hands and dets[f].hands
+    ]
+    assert len(hand_ious) >= 0.8 * sum(1 for f in gt if gt[f].hands)
+    assert float(np.mean(hand_ious)) > 0.6
+    agree = sum(
+        (gt[f].hands[0].in_object_contact if gt[f].hands else False)
+        == (dets[f].hands[0].in_object_contact if dets[f].hands else False)
+        for f in gt
+    )
+    assert agree / len(gt) > 0.7

@@ -1,0 +1,169 @@
+"""The affordance query (runtime/query.py) with fake encoder/backend over a real store."""
+
+import json
+
+import numpy as np
+import pytest
+from query_fakes import FakeBackend, FakeEncoder, object_image, scene_with
+
+from abc_memory.errors import StoreError, UserError
+from abc_memory.store import MemoryStore
+from runtime.query import AffordanceQuery, QueryConfig, box_from_mask, check_box, choose_among_first
+
+
+def make_query(fs, **cfg):
+    return AffordanceQuery(fs.store, encoder=fs.encoder, backend=fs.backend, config=QueryConfig(**cfg))
+
+
+def test_point_lands_on_the_handle_in_full_image_pixels(fake_store):
+    q = make_query(fake_store)
+    mug = object_image(body=(195, 40, 40), size=(70, 44))
+    img, box = scene_with(mug, at=(40, 30))
+    ans = q.query(img, box=box, category="mug", k=3)
+    x, y = ans.point
+    # the handle occupies the right fifth of the object: x in [40 + 56, 40 + 70), mid height
+    assert 40 + 56 <= x < 40 + 70, ans.point
+    assert 30 + 15 <= y <= 30 + 29
+    assert ans.seen is True
+    assert all(m.category == "mug" for m in ans.memories)
+    assert len(ans.memories) == 3 and fake_store.backend.calls == 3
+    sims = [m.correspondence_similarity for m in ans.memories]
+    assert ans.chosen == int(np.argmax(sims))
+    # retrieval order is kept
+    rs = [m.retrieval_similarity for m in ans.memories]
+    assert rs == sorted(rs, reverse=True)
+    assert ans.encoder_id == "fake-encoder-v1" and ans.backend_id == "fake-backend-v1"
+    assert set(ans.timings) == {"crop_embed", "retrieval", "correspondence", "total"}
+    assert ans.timings["total"] >= ans.timings["correspondence"] >= 0
+
+
+def test_mapped_point_is_the_mean_of_the_mapped_points(fake_store):
+    q = make_query(fake_store)
+    img, box = scene_with(object_image(size=(60, 40)), at=(10, 10))
+    ans = q.query(img, box=box, category="mug")
+    for m in ans.memories:
+        assert m.mapped_points.shape == (5, 2)
+        np.testing.assert_allclose(m.mapped_point, m.mapped_points.mean(axis=0), atol=1e-4)
+    assert ans.point == ans.best.mapped_point
+
+
+def test_unseen_category_searches_all(fake_store):
+    q = make_query(fake_store)
+    img, box = scene_with(object_image(body=(200, 40, 40), size=(60, 40)))
+    ans = q.query(img, box=box, category="teapot", k=5)
+    assert ans.seen is False
+    assert {m.category for m in ans.memories} == {"mug", "bowl", "knife"}
+    # the red object retrieves the red mugs first
+    assert ans.memories[0].category == "mug"
+    no_label = q.query(img, box=box, k=2)
+    assert no_label.seen is False and no_label.category is None
+
+
+def test_seen_category_is_restricted(fake_store):
+    q = make_query(fake_store)
+    img, box = scene_with(object_image(body=(200, 40, 40), size=(60, 40)))
+    ans = q.query(img, box=box, category="Bowl", k=5)  # labels are case-insensitive
+    assert ans.seen and [m.category for m in ans.memories] == ["bowl"]
+
+
+def test_mask_gives_the_box(fake_store):
+    q = make_query(fake_store)
+    mug = object_image(size=(60, 40))
+    img, box = scene_with(mug, at=(30, 20))
+    mask = np.zeros(img.shape[:2], np.uint8)
+    mask[20:60, 30:90] = 1
+    a = q.query(img, mask=mask, category="mug")
+    b = q.query(img, box=box, category="mug")
+    assert a.box == b.box == (30.0, 20.0, 90.0, 60.0)
+    assert a.point == b.point
+
+
+def test_deterministic(fake_store):
+    img, box = scene_with(object_image(size=(64, 40)))
+    a = make_query(fake_store).query(img, box=box, category="mug").to_json()
+    b = make_query(fake_store).query(img, box=box, category="mug").to_json()
+    a.pop("timings_s"), b.pop("timings_s")
+    assert a == b
+
+
+def test_margin_changes_the_crop(fake_store):
+    img, box = scene_with(object_image(size=(60, 40)), at=(30, 20))
+    ans = make_query(fake_store, crop_margin=0.1).query(img, box=box, category="mug")
+    assert ans.crop_box == (24, 16, 96, 64)
+
+
+def test_to_json_and_maps(fake_store):
+    q = make_query(fake_store)
+    img, box = scene_with(object_image(size=(60, 40)))
+    ans = q.query(img, box=box, category="mug", return_maps=True)
+    d = json.loads(json.dumps(ans.to_json()))
+    assert d["point"] == [round(v, 3) for v in ans.point]
+    assert d["chosen_id"] == ans.best.id and len(d["memories"]) == 3
+    assert d["memories"][0]["retrieval_similarity"] >= d["memories"][-1]["retrieval_similarity"]
+    full = ans.similarity_map()
+    assert full.shape == img.shape[:2]
+    x1, y1, x2, y2 = ans.crop_box
+    assert full[:y1].max() == 0 and full[y1:y2, x1:x2].max() > 0.5
+    assert q.query(img, box=box, category="mug").similarity_map() is None
+
+
+def test_choose_among_first(fake_store):
+    q = make_query(fake_store)
+    img, box = scene_with(object_image(body=(150, 60, 60), size=(60, 40)))
+    ans = q.query(img, box=box, k=5)
+    for k in (1, 3, 5):
+        i, pt = choose_among_first(ans, k)
+        sub = q.query(img, box=box, k=k)
+        assert pt == sub.point and i == sub.chosen
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(rgb=np.zeros((0, 0, 3), np.uint8), box=(0, 0, 5, 5)), "empty"),
+        (dict(box=(200, 200, 260, 240)), "outside"),
+        (dict(box=(-50, -50, -10, -10)), "outside"),
+        (dict(box=(10, 10, 10, 40)), "degenerate"),
+        (dict(box=(10, 10, 40)), "4 numbers"),
+        (dict(mask=np.ones((10, 10), np.uint8)), "mask shape"),
+        (dict(mask=np.zeros((120, 160), np.uint8)), "mask is empty"),
+        (dict(box=(0, 0, 50, 50), k=0), "k must be"),
+    ],
+)
+def test_bad_input(fake_store, kwargs, match):
+    q = make_query(fake_store)
+    img, _ = scene_with(object_image())
+    rgb = kwargs.pop("rgb", img)
+    with pytest.raises(UserError, match=match):
+        q.query(rgb, **kwargs)
+
+
+def test_empty_store_is_a_clear_error(tmp_path):
+    enc = FakeEncoder()
+    store = MemoryStore.create(tmp_path / "empty", encoder_id=enc.id, embedding_dim=enc.dim)
+    q = AffordanceQuery(store, encoder=enc, backend=FakeBackend())
+    img, box = scene_with(object_image())
+    with pytest.raises(StoreError, match="holds no memories"):
+        q.query(img, box=box)
+
+
+def test_encoder_mismatch_is_refused(fake_store):
+    class Other(FakeEncoder):
+        id = "other-encoder"
+
+    with pytest.raises(StoreError, match="does not match"):
+        AffordanceQuery(fake_store.store, encoder=Other(), backend=fake_store.backend)
+
+
+def test_unknown_encoder_id_without_path(tmp_path):
+    store = MemoryStore.create(tmp_path / "s", encoder_id="clip-vit-b32-xyz", embedding_dim=8)
+    with pytest.raises(UserError, match="--encoder-path"):
+        AffordanceQuery(store, backend=FakeBackend())
+    store2 = MemoryStore.create(tmp_path / "s2", encoder_id="mystery", embedding_dim=8)
+    with pytest.raises(UserError, match="no known encoder"):
+        AffordanceQuery(store2, backend=FakeBackend())
+
+
+def test_helpers():
+    assert check_box((-5, -5, 20, 30), 10, 10) == (0.0, 0.0, 10.0, 10.0)
+    assert box_from_mask(np.pad(np.ones((2, 3)), ((1, 0), (4, 0))), (3, 7)) == (4.0, 1.0, 7.0, 3.0)
