@@ -10,7 +10,8 @@ Two tasks (objects from ``runtime.correspondence.synthetic``):
 - ``cross``: a crop of one instance mapped onto another instance (other shape
   parameters, colours, pose) of the same category, and onto other categories
   with a long handle (pan, knife, hammer). Hit = the mean mapped point lies on
-  the target's handle (dilated by 2 px).
+  the target's handle (dilated by 2 px). These objects' seeds were not used
+  when the default's weights were chosen.
 
 Methods: ``default`` (8 variants), ``default-rot0`` (no variants),
 ``default-canonical`` (both objects turned to their major axis first),
@@ -116,8 +117,9 @@ def cross_task(n_pairs: int, meths):
             else:
                 cs = LONG_HANDLED[i % 3]
                 ct = LONG_HANDLED[(i + 1 + (i // 3) % 2) % 3]
-            src = render_object(cs, seed=3000 + i)
-            tgt = render_object(ct, seed=4000 + i)
+            # Seeds held out from tuning the default's weights (tuned on 3000+i / 4000+i).
+            src = render_object(cs, seed=7000 + i)
+            tgt = render_object(ct, seed=8000 + i)
             pts = points_near(src.contact, 5, 4.0, seed=i, shape=src.rgb.shape)
             for k, f in meths.items():
                 hits[k].append(_hit(tgt.handle_mask, f(src.rgb, pts, tgt.rgb)))

@@ -16,7 +16,7 @@ pickle (``hoa``), and with the built-in detector (``builtin``). Figures:
 
 Writes ``benchmarks/results/extraction.json`` and ``.md``; clips go to
 ``benchmarks/work/extraction/`` (git-ignored). Run:
-``python benchmarks/extraction.py [--per-category 4] [--seed 0]``.
+``python benchmarks/extraction.py [--per-category 3] [--seed 0] [--sheets]``.
 """
 
 from __future__ import annotations
@@ -35,7 +35,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-DEFAULT_CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan"]
+DEFAULT_CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan",
+                      "wine_glass", "spatula"]
+# Categories whose ground-truth affordance masks were found wrong when this benchmark was written
+# (articulated objects: the mask marks the cabinet/door rim, not the handle; see the .md). Their
+# records are scored like the others; the figures are also given without them.
+GT_SUSPECT = ["drawer", "door_handle"]
 GOALS = {
     "precomputed": {"hit_rate": 0.95, "yield": 0.95},
     "builtin": {"hit_rate": 0.85, "yield": 0.85},
@@ -93,26 +98,29 @@ def summarise(rows: list[dict], gt_events: int) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--categories", nargs="+", default=DEFAULT_CATEGORIES)
-    ap.add_argument("--per-category", type=int, default=4)
+    ap.add_argument("--per-category", type=int, default=3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--work", type=Path, default=ROOT / "benchmarks" / "work" / "extraction")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--detectors", nargs="+", default=["jsonl", "hoa", "builtin"])
     ap.add_argument("--name", default="extraction")
     ap.add_argument("--sheets", action="store_true", help="also write a contact sheet per category (work folder)")
+    ap.add_argument("--gt-suspect", nargs="*", default=GT_SUSPECT,
+                    help="categories also left out in the 'without suspect ground truth' figures")
     args = ap.parse_args(argv)
-
-    from abc_memory.synth.clips import generate_clips
-    from abc_memory.synth.gt import load_clip_gt
 
     from abc_memory.build import BuildConfig, build_clip, config_hash, resolve_sources
     from abc_memory.encoders import get_encoder
+    from abc_memory.synth.clips import generate_clips
+    from abc_memory.synth.gt import load_clip_gt
 
     clips_root = args.work / f"clips-seed{args.seed}-n{args.per_category}"
-    if not clips_root.exists() or not any(clips_root.rglob("gt.json")):
+    have = {p.parent.parent.name for p in clips_root.glob("*/*/masks.npz")} if clips_root.exists() else set()
+    missing = [c for c in args.categories if c not in have]
+    if missing:  # generated once per seed and size, then reused
         t = time.perf_counter()
-        generate_clips(clips_root, args.categories, args.per_category, args.seed)
-        print(f"generated clips in {time.perf_counter() - t:.1f} s -> {clips_root}")
+        generate_clips(clips_root, missing, args.per_category, args.seed)
+        print(f"generated {len(missing)} categories in {time.perf_counter() - t:.1f} s -> {clips_root}")
     specs = [s for s in resolve_sources([clips_root]) if s.gt_category() in set(args.categories)]
     encoder = get_encoder("default")
     config = BuildConfig(seed=args.seed)
@@ -166,6 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     for det in args.detectors:
         d = summarise(per_det[det], gt_events_total)
         d["by_category"] = {c: summarise(rows, gt_events_cat[c]) for c, rows in sorted(per_det_cat[det].items())}
+        keep = [c for c in per_det_cat[det] if c not in set(args.gt_suspect)]
+        if len(keep) < len(per_det_cat[det]):
+            d["without_suspect_gt"] = summarise([r for c in keep for r in per_det_cat[det][c]],
+                                                sum(gt_events_cat[c] for c in keep))
+            d["without_suspect_gt"]["categories"] = sorted(keep)
         d["rejects"] = dict(reasons[det].most_common())
         d["seconds_per_clip"] = round(statistics.mean(build_s[det]), 4)
         d["stage_seconds_per_clip"] = {k: round(statistics.mean(v), 4) for k, v in stage_s[det].items()}
@@ -226,6 +239,15 @@ def render_md(r: dict) -> str:
     for det, d in r["detectors"].items():
         lines.append(f"| {det} | {d['records']} | {d['hit_rate']:.3f} | {d['points_in_mask']:.3f} | "
                      f"{d['point_fraction']:.3f} | {d['yield']:.3f} | {d['seconds_per_clip']:.3f} |")
+    sus = [(det, d["without_suspect_gt"]) for det, d in r["detectors"].items() if "without_suspect_gt" in d]
+    if sus:
+        left = sorted(set(r["categories"]) - set(sus[0][1]["categories"]))
+        lines += ["", f"Without the categories whose ground truth is suspect ({', '.join(left)}: their affordance "
+                  "masks mark the wrong part, see below):", "",
+                  "| detector | records | hit_rate | points_in_mask | yield |", "| --- | --- | --- | --- | --- |"]
+        for det, d in sus:
+            lines.append(f"| {det} | {d['records']} | {d['hit_rate']:.3f} | {d['points_in_mask']:.3f} | "
+                         f"{d['yield']:.3f} |")
     t = r["throughput"]
     lines += ["", f"Plain decode: {t['decode_seconds_per_clip']:.3f} s/clip (baseline, same run)."]
     for det in r["detectors"]:

@@ -67,7 +67,8 @@ def main(argv=None) -> int:
     ap.add_argument("--work", default=str(ROOT / "benchmarks" / "work" / "grasp"))
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     ap.add_argument("--name", default="grasp")
-    ap.add_argument("--videos", type=int, default=0, help="record this many videos per point source")
+    ap.add_argument("--videos", type=int, default=0, help="record a video of the first scene of N categories")
+    ap.add_argument("--workers", type=int, default=2, help="worker processes (scenes run in parallel)")
     args = ap.parse_args(argv)
 
     from rich.console import Console
@@ -76,8 +77,7 @@ def main(argv=None) -> int:
     from abc_memory.store import MemoryStore
     from abc_memory.synth.clips import generate_clips
     from abc_memory.synth.objects import ALL_CATEGORIES, SEEN_CATEGORIES
-    from abc_memory.synth.scenes import generate_scenes
-    from runtime.grasp.pipeline import PipelineConfig, ScenePipeline
+    from abc_memory.synth.scenes import render_scene, scene_seed
 
     con = Console()
     per = args.per_category or (2 if args.quick else 5)
@@ -90,47 +90,99 @@ def main(argv=None) -> int:
     store_dir = work / "store"
     if not (store_dir / "meta" / "info.json").exists():
         con.print(f"[bold]memory[/]: {clips_per} clips x {len(SEEN_CATEGORIES)} seen categories")
-        clips = generate_clips(work / "clips", list(SEEN_CATEGORIES), clips_per, args.seed, formats=("mp4",))
-        del clips
+        if not (work / "clips" / "index.json").exists():
+            generate_clips(work / "clips", list(SEEN_CATEGORIES), clips_per, args.seed, formats=("mp4",))
         build([work / "clips"], store_dir, labels="auto", detector="hoa", progress=False)
     store = MemoryStore.open(store_dir, readonly=True)
     con.print(f"store: {store.count()} memories in {len(store.categories())} categories")
     scenes_dir = work / "scenes"
-    if not (scenes_dir / "index.json").exists():
-        con.print(f"[bold]scenes[/]: {per} x {len(cats)} categories")
-        generate_scenes(scenes_dir, cats, per, args.seed + 1)
-    index = json.loads((scenes_dir / "index.json").read_text())
-    scenes = [scenes_dir / e["path"] for e in index["scenes"] if e["category"] in cats]
+    con.print(f"[bold]scenes[/]: {per} x {len(cats)} categories")
+    scenes, scene_failures = [], []
+    for cat in cats:
+        # a scene whose part is out of view is re-drawn with the next index (recorded)
+        i = n = 0
+        while n < per and i < per + 5:
+            sid = f"{cat}_s{i:03d}"
+            d = scenes_dir / cat / sid
+            i += 1
+            if not (d / "scene.json").exists():
+                try:
+                    render_scene(cat, scene_seed(args.seed + 1, cat, i - 1), d, sid)
+                except RuntimeError as exc:
+                    scene_failures.append({"scene": sid, "reason": str(exc)})
+                    continue
+            scenes.append(d)
+            n += 1
     t_setup = time.perf_counter() - t0
 
-    pipe = ScenePipeline(store, PipelineConfig())
     seen_cats = set(store.categories())
     rows = {"query": [], "ground_truth": []}
     vids = work / "videos"
     vids.mkdir(exist_ok=True)
-    for i, sd in enumerate(scenes):
-        for src in ("query", "ground_truth"):
-            video = vids / f"{sd.name}_{src}.mp4" if len(rows[src]) < args.videos else None
-            frame = vids / f"{sd.name}_{src}.png" if video is not None else None
-            try:
-                out = pipe.run(sd, video_path=video, frame_path=frame, point_source=src)
-                d = out.to_json()
-            except Exception as exc:  # a benchmark records failures instead of stopping
-                d = {"scene": str(sd), "category": sd.parent.name, "lift_success": False, "affordance_hit": False,
-                     "grasp": None, "timings_s": {}, "reason": f"{type(exc).__name__}: {exc}", "seen": None}
-            d.pop("answer", None)
-            rows[src].append(d)
-        q, g = rows["query"][-1], rows["ground_truth"][-1]
-        con.print(f"[{i + 1}/{len(scenes)}] {sd.name}: query lift={q['lift_success']} hit={q['affordance_hit']} | "
-                  f"gt lift={g['lift_success']} hit={g['affordance_hit']}  {q.get('reason') or ''}")
+    # videos for the first scene of the first ``--videos`` categories, final frames for all
+    firsts = [sd for sd in scenes if sd.name.endswith("_s000")][: args.videos]
+    jobs = [(str(store_dir), str(sd), str(vids), sd in firsts) for sd in scenes]
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    backend_id = "default"
+    import multiprocessing as mp
 
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(max(args.workers, 1)) as pool:
+        for i, (pair, bid) in enumerate(pool.imap(_run_scene, jobs)):
+            backend_id = bid
+            for src in ("query", "ground_truth"):
+                rows[src].append(pair[src])
+            q, g = pair["query"], pair["ground_truth"]
+            con.print(f"[{i + 1}/{len(scenes)}] {Path(jobs[i][1]).name}: query lift={q['lift_success']} "
+                      f"hit={q['affordance_hit']} | gt lift={g['lift_success']} hit={g['affordance_hit']}  "
+                      f"{q.get('reason') or ''}")
+            if (i + 1) % 5 == 0 or i + 1 == len(scenes):
+                res = _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup)
+                res["partial"] = i + 1 < len(scenes)
+                (out_dir / f"{args.name}.json").write_text(json.dumps(res, indent=2))
+    res = _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup)
+    (out_dir / f"{args.name}.json").write_text(json.dumps(res, indent=2))
+    (out_dir / f"{args.name}.md").write_text(markdown(res))
+    con.print(markdown(res))
+    return 0
+
+
+_PIPE = None
+
+
+def _run_scene(job):
+    """One scene, both point sources (in a worker process; one pipeline per worker)."""
+    global _PIPE
+    from abc_memory.store import MemoryStore
+    from runtime.grasp.pipeline import PipelineConfig, ScenePipeline
+
+    store_dir, sd, vids, with_video = job
+    sd = Path(sd)
+    if _PIPE is None:
+        _PIPE = ScenePipeline(MemoryStore.open(store_dir, readonly=True), PipelineConfig())
+    pair = {}
+    for src in ("query", "ground_truth"):
+        video = Path(vids) / f"{sd.name}_{src}.mp4" if with_video else None
+        frame = Path(vids) / f"{sd.name}_{src}.png"
+        try:
+            d = _PIPE.run(sd, video_path=video, frame_path=frame, point_source=src).to_json()
+        except Exception as exc:  # a benchmark records failures instead of stopping
+            d = {"scene": str(sd), "category": sd.parent.name, "lift_success": False, "affordance_hit": False,
+                 "grasp": None, "timings_s": {}, "reason": f"{type(exc).__name__}: {exc}", "seen": None}
+        d.pop("answer", None)
+        pair[src] = d
+    return pair, str(getattr(_PIPE.query.backend, "id", "default"))
+
+
+def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup) -> dict:
     res = {
         "benchmark": "grasp",
         "quick": bool(args.quick),
         "scenes_per_category": per,
         "memory": {"clips_per_category": clips_per, "records": store.count(), "categories": store.categories(),
                    "encoder_id": store.info.encoder_id},
-        "backends": {"encoder": store.info.encoder_id, "correspondence": getattr(pipe.query.backend, "id", "default"),
+        "backends": {"encoder": store.info.encoder_id, "correspondence": backend_id,
                      "grasp_candidates": "built-in antipodal sampler", "simulator": "pybullet DIRECT, Franka Panda"},
         "seen_categories": sorted(seen_cats),
         "query": summarise(rows["query"], seen_cats),
@@ -139,6 +191,7 @@ def main(argv=None) -> int:
         "latency_ground_truth_s": latency(rows["ground_truth"]),
         "goals": {"lift_success_overall": 0.85, "affordance_hit_seen": 0.70, "affordance_hit_unseen": 0.50,
                   "grasp_query_p50_s": 2.0},
+        "scene_generation_failures": scene_failures,
         "setup_s": round(t_setup, 1),
         "total_s": round(time.perf_counter() - t0, 1),
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
@@ -147,12 +200,7 @@ def main(argv=None) -> int:
     # the headline numbers at the top level, as the issue names them
     res["lift_success"] = res["query"]["lift_success"]
     res["affordance_hit"] = res["query"]["affordance_hit"]
-    out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / f"{args.name}.json").write_text(json.dumps(res, indent=2))
-    (out_dir / f"{args.name}.md").write_text(markdown(res))
-    con.print(markdown(res))
-    return 0
+    return res
 
 
 def markdown(r: dict) -> str:

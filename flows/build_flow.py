@@ -229,11 +229,12 @@ def _reject_reasons(rejects: list[dict]) -> dict[str, int]:
 
 def build_video(path: str, category: str, store_root: str, detector: str = "builtin",
                 detections_path: str | None = None, encoder_name: str = "default",
-                encoder_path: str | None = None, encoder_id: str = "", config=None) -> dict:
+                encoder_path: str | None = None, encoder_id: str = "", config=None, force: bool = False) -> dict:
     """Build one video into the store and commit it atomically; returns a summary for the run report.
 
     Bad input never raises: it comes back as rejects (stored with their reasons).
-    An ``OSError`` propagates, so that Prefect retries it.
+    An ``OSError`` propagates, so that Prefect retries it. ``force`` builds even
+    when the store already holds this exact build (records are still deduplicated).
     """
     from abc_memory.build import BuildConfig, build_clip, commit_clip, config_hash
     from abc_memory.store import MemoryStore
@@ -246,7 +247,7 @@ def build_video(path: str, category: str, store_root: str, detector: str = "buil
         source_hash = content_hash(path)
     except UserError:
         source_hash = None  # build_clip turns an unreadable source into a reject
-    if source_hash:
+    if source_hash and not force:
         done = _already_built(store, source_hash, category, config_hash(config), detector)
         if done is not None:
             return {**base, "source_hash": source_hash, "status": "in-store", "events": done["events"],
@@ -361,8 +362,8 @@ def _failed_summary(j: dict, state) -> dict:
 
 
 def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | None, detector: str,
-             detections_path: str | None, encoder: str, encoder_path: str | None, build_config: dict | None, flow_config: FlowConfig,
-             flow_label: str, inbox: str | None = None) -> dict:
+             detections_path: str | None, encoder: str, encoder_path: str | None, build_config: dict | None,
+             flow_config: FlowConfig, flow_label: str, inbox: str | None = None, rebuild: bool = False) -> dict:
     """Submit one build task per job to the chosen runner, wait, then report. Called inside a flow run."""
     from datetime import UTC, datetime
 
@@ -377,6 +378,8 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
 
     if detector not in DETECTORS:
         raise UserError(f"unknown detector {detector!r}: use one of {', '.join(DETECTORS)}")
+    if detections_path and len(jobs) > 1 and not Path(detections_path).is_dir():
+        raise UserError(f"{detections_path}: one detections file for {len(jobs)} videos; give a folder instead")
     logger = get_run_logger()
     started = datetime.now(UTC)
     cfg = build_config_from(build_config)
@@ -391,6 +394,7 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
         retry_delay_seconds=exponential_backoff(backoff_factor=flow_config.retry_backoff_s)
         if flow_config.retries else 0,
         retry_condition_fn=retry_on_oserror,
+        refresh_cache=rebuild,
     )
     logger.info("%s: %d video(s) -> %s (runner %s, detector %s, encoder %s)", flow_label, len(jobs), store_root,
                 runner, detector, enc.id)
@@ -403,7 +407,7 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
                 task_runner.submit(t, parameters={
                     "path": j["path"], "category": j["category"], "store_root": store_root, "detector": detector,
                     "detections_path": detections_path, "encoder_name": encoder, "encoder_path": encoder_path,
-                    "encoder_id": enc.id, "config": cfg,
+                    "encoder_id": enc.id, "config": cfg, "force": rebuild,
                 })
                 for j in jobs
             ]
@@ -439,15 +443,19 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
 def build_memory_flow(inbox: str, store: str, runner: str = "threads", dask_address: str | None = None,
                       detector: str = "builtin", detections: str | None = None, encoder: str = "default",
                       encoder_path: str | None = None, build_config: dict | None = None,
-                      workers: int = FlowConfig.workers, settle_seconds: float = FlowConfig.settle_seconds, retries: int = FlowConfig.retries,
-                      retry_backoff_s: float = FlowConfig.retry_backoff_s) -> dict:
-    """Build every new or changed video of ``<inbox>/<category>/<video>`` into the store."""
+                      workers: int = FlowConfig.workers, settle_seconds: float = FlowConfig.settle_seconds,
+                      retries: int = FlowConfig.retries, retry_backoff_s: float = FlowConfig.retry_backoff_s,
+                      rebuild: bool = False) -> dict:
+    """Build every new or changed video of ``<inbox>/<category>/<video>`` into the store.
+
+    ``rebuild`` ignores the cache and the store's sources table (records are still deduplicated by id).
+    """
     fc = FlowConfig(workers=workers, settle_seconds=settle_seconds, retries=retries, retry_backoff_s=retry_backoff_s)
     jobs = discover_inbox(inbox, settle_seconds=fc.settle_seconds)
     return run_jobs(jobs, store=store, runner=runner, dask_address=dask_address, detector=detector,
                     detections_path=detections, encoder=encoder,
                     encoder_path=encoder_path, build_config=build_config, flow_config=fc, flow_label="build-memory",
-                    inbox=str(Path(inbox).resolve()))
+                    inbox=str(Path(inbox).resolve()), rebuild=rebuild)
 
 
 @flow(name="robo-abc-add-category")
@@ -455,7 +463,7 @@ def add_category_flow(name: str, sources: list[str], store: str, runner: str = "
                       dask_address: str | None = None, detector: str = "builtin", detections: str | None = None,
                       encoder: str = "default", encoder_path: str | None = None, build_config: dict | None = None,
                       workers: int = FlowConfig.workers, retries: int = FlowConfig.retries,
-                      retry_backoff_s: float = FlowConfig.retry_backoff_s) -> dict:
+                      retry_backoff_s: float = FlowConfig.retry_backoff_s, rebuild: bool = False) -> dict:
     """Add one category's memories from the given videos; other categories' files are never written.
 
     The store writes each category into its own folder of immutable part files,
@@ -467,7 +475,7 @@ def add_category_flow(name: str, sources: list[str], store: str, runner: str = "
     return run_jobs(jobs, store=store, runner=runner, dask_address=dask_address, detector=detector,
                     detections_path=detections, encoder=encoder,
                     encoder_path=encoder_path, build_config=build_config, flow_config=fc,
-                    flow_label=f"add-category {category}")
+                    flow_label=f"add-category {category}", rebuild=rebuild)
 
 
 def validate_category(name: str) -> str:

@@ -26,6 +26,8 @@ def _common(p: argparse.ArgumentParser, *, json_flag: bool = True) -> None:
     p.add_argument("--encoder-path", metavar="DIR", help="local folder with the CLIP weights (for --encoder clip)")
     p.add_argument("--seed", type=int, default=None, help="seed of the point sampling (default: BuildConfig's)")
     p.add_argument("--retries", type=int, default=3, help="retries of a video that failed with an I/O error")
+    p.add_argument("--rebuild", action="store_true",
+                   help="build every video again, ignoring the cache (records are still deduplicated by id)")
     if json_flag:
         p.add_argument("--json", action="store_true", help="print the run summary as JSON")
 
@@ -81,7 +83,7 @@ def _options(args) -> dict:
         "runner": args.runner, "dask_address": args.dask_address, "detector": args.detector,
         "detections": args.detections, "encoder": args.encoder, "encoder_path": args.encoder_path,
         "build_config": {"seed": args.seed} if args.seed is not None else None,
-        "workers": args.workers, "retries": args.retries,
+        "workers": args.workers, "retries": args.retries, "rebuild": args.rebuild,
     }
 
 

@@ -35,6 +35,21 @@ class QueryConfig:
     crop_margin: float = 0.1  # box grown by this fraction per side: the memory crops' margin (PostprocessConfig)
     min_box_px: float = 2.0  # a box narrower or lower than this is degenerate
     snap_to_mask: bool = False  # not in the paper: move a point that left the given mask onto its nearest pixel
+    # How the answer is picked among the k mapped memories. "similarity" (the paper): the memory with the
+    # highest correspondence similarity. "consensus" (not in the paper): the mapped point most supported by
+    # the others, sum_j sim_j * exp(-d_ij^2 / (2 (sigma * crop diagonal)^2)).
+    selection: str = "similarity"
+    consensus_sigma: float = 0.1
+    workers: int = 2  # threads mapping the k memories; the answer does not depend on it
+
+    def __post_init__(self):
+        if self.selection not in SELECTIONS:
+            raise ValueError(f"QueryConfig.selection must be one of {SELECTIONS}, got {self.selection!r}")
+        if self.top_k < 1 or self.workers < 1:
+            raise ValueError("QueryConfig.top_k and workers must be >= 1")
+
+
+SELECTIONS = ("similarity", "consensus")
 
 
 @dataclass
@@ -288,11 +303,21 @@ class AffordanceQuery:
         t2 = time.perf_counter()
 
         offset = np.array([cx1, cy1], dtype=np.float32)
+        sources = [(self._crop(hit), np.asarray(hit.record["contact_points"], np.float32).reshape(-1, 2))
+                   for hit in hits]
+
+        def map_one(item):
+            return self.backend.map_points(item[0], item[1], target, category=label, return_maps=return_maps)
+
+        if self.config.workers > 1 and len(sources) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(min(self.config.workers, len(sources))) as pool:
+                results = list(pool.map(map_one, sources))  # in retrieval order, whatever finishes first
+        else:
+            results = [map_one(item) for item in sources]
         memories = []
-        for hit in hits:
-            src = self._crop(hit)
-            src_pts = np.asarray(hit.record["contact_points"], dtype=np.float32).reshape(-1, 2)
-            res = self.backend.map_points(src, src_pts, target, category=label, return_maps=return_maps)
+        for hit, (_, src_pts), res in zip(hits, sources, results):
             tgt_pts, sim, maps = res[0], res[1], res[2]
             tgt_pts = np.asarray(tgt_pts, dtype=np.float32).reshape(-1, 2) + offset
             mean = tgt_pts.mean(axis=0)
@@ -317,7 +342,7 @@ class AffordanceQuery:
                 )
             )
         t3 = time.perf_counter()
-        chosen = int(np.argmax([m.correspondence_similarity for m in memories]))
+        chosen = select(memories, self.config, math.hypot(cx2 - cx1, cy2 - cy1))
         point = memories[chosen].mapped_point
         if self.config.snap_to_mask and mask_arr is not None:
             point = snap_to_mask(point, mask_arr)
@@ -348,7 +373,20 @@ def snap_to_mask(point, mask) -> tuple[float, float]:
     return (float(xs[i]), float(ys[i]))
 
 
-def choose_among_first(answer: AffordanceAnswer, k: int) -> tuple[int, tuple[float, float]]:
+def select(memories: list[RetrievedMemory], config: QueryConfig, crop_diagonal: float) -> int:
+    """Index of the memory whose mapped point answers (``config.selection``)."""
+    sims = np.array([m.correspondence_similarity for m in memories], dtype=np.float64)
+    if config.selection == "similarity" or len(memories) == 1:
+        return int(np.argmax(sims))
+    pts = np.array([m.mapped_point for m in memories], dtype=np.float64)
+    d2 = ((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1)
+    sigma = max(1e-6, config.consensus_sigma * crop_diagonal)
+    support = (np.exp(-d2 / (2 * sigma**2)) * np.clip(sims, 0, None)[None, :]).sum(axis=1)
+    return int(np.argmax(support))
+
+
+def choose_among_first(answer: AffordanceAnswer, k: int, config: QueryConfig | None = None
+                       ) -> tuple[int, tuple[float, float]]:
     """The answer a top-``k`` query would give, from an answer with at least ``k`` memories.
 
     Correspondence is computed per memory, independently of the others, and the
@@ -356,5 +394,6 @@ def choose_among_first(answer: AffordanceAnswer, k: int) -> tuple[int, tuple[flo
     among the first k (used by the Table 4 ablation to map each memory once).
     """
     sub = answer.memories[: max(1, k)]
-    i = int(np.argmax([m.correspondence_similarity for m in sub]))
+    x1, y1, x2, y2 = answer.crop_box
+    i = select(sub, config or QueryConfig(), math.hypot(x2 - x1, y2 - y1))
     return i, sub[i].mapped_point

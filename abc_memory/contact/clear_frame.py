@@ -129,11 +129,11 @@ def choose_clear_frame(
 ) -> ClearFrame:
     """Pick F_c in [F_j - window_before, F_j + window_after]; ``frames`` indexable by frame number.
 
-    ``contact_box`` (hand box ∩ object box at F_j) enables the fallback for objects
-    larger than a hand (doors, drawers): when no frame has the whole object box free
-    of hands, a frame qualifies if no hand box covers the contact region (placed in
-    that frame's object box at the same relative position, grown by
-    ``contact_region_grow``).
+    ``contact_box`` (hand box ∩ object box at F_j) marks where the contact will be:
+    a frame qualifies only if no hand covers that region (placed in the frame's object
+    box at the same relative position, grown by ``contact_region_grow``). It also
+    enables the fallback for objects larger than a hand (doors, drawers): when no
+    frame has the whole object box free of hands, a free contact region suffices.
 
     With ``skin`` (a :class:`SkinConfig`), occlusion counts the skin pixels (explicit
     rule) where a hand box overlaps the region rather than the whole overlap: hand
@@ -168,10 +168,13 @@ def choose_clear_frame(
         hands = [tuple(hd.box) for hd in det.hands] if det else []
         # Ties go to the frame nearest F_j, then the earlier one: deterministic.
         cover = occlusion if skin is None else (lambda b, hs, img=img: skin_occlusion(img, b, hs, skin))
-        if cover(box, hands) <= config.max_occlusion:
+        region_free = rel is None or cover(_contact_region(box, rel, config.contact_region_grow), hands) <= \
+            config.max_occlusion
+        if not region_free:
+            occluded += 1
+        elif cover(box, hands) <= config.max_occlusion:
             strict.append((laplacian_variance(img, box), -abs(t - frame_contact), -t, box))
-        elif rel is not None and cover(_contact_region(box, rel, config.contact_region_grow), hands) <= \
-                config.max_occlusion:
+        elif rel is not None:
             loose.append((laplacian_variance(img, box), -abs(t - frame_contact), -t, box))
         else:
             occluded += 1

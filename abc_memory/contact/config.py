@@ -68,16 +68,19 @@ class ClearFrameConfig:
     # Frames searched before / after F_j (paper: "a window" around F_j, size not given). After the
     # touch the hand moves the object, which a scene homography does not follow, and covers it,
     # so by default F_c is sought before the touch only.
-    window_before: int = 30
+    window_before: int = 45
     window_after: int = 0
     # Object box closer than this to the frame border counts as cut off (paper: not given).
     border_margin_px: float = 2.0
-    # Largest (hand box ∩ object box) / object box area still called unoccluded (paper: not given).
+    # Largest share of the object box (and of the contact region) a hand may cover in F_c
+    # (paper: "not occluded", no number).
     max_occlusion: float = 0.02
-    # Count skin pixels inside hand boxes, not the whole hand-box overlap, as occlusion (boxes are loose).
+    # Occlusion counts the skin pixels inside hand boxes rather than the whole hand-box overlap
+    # (hand boxes are loose: a wrist, spread fingers); False: box overlap only.
     skin_occlusion: bool = True
-    # Fallback for objects larger than a hand (doors, drawers): a frame also qualifies when no hand
-    # box overlaps the contact region (hand box ∩ object box at F_j, grown by this fraction).
+    # The contact region (hand box ∩ object box at F_j, placed in each frame's object box and grown
+    # by this fraction) must be free of hands in F_c. For objects larger than a hand (doors,
+    # drawers), when no frame has the whole box free, a free contact region suffices.
     contact_region_grow: float = 0.25
     # Object tracking from F_j outwards: least IoU with the previous box; frames a track may miss.
     track_min_iou: float = 0.3

@@ -450,27 +450,33 @@ class BuiltinDetector:
         m = (change & valid & ~skin_any).astype(np.uint8)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.change_open_px))
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
-        # erode before labelling: the arm and the held object touch at the wrist; apart, the arm
-        # reaches the border and the object does not
-        cut = cv2.erode(m, _disk(2 * cfg.split_px + 1))
-        n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(cut, connectivity=8)
+        # label as is; if every candidate touches the border, erode first: the arm and the held object
+        # can touch at the wrist, and once apart the arm reaches the border while the object does not
         near_hand = cv2.dilate(end_skin.astype(np.uint8), _disk(31)).astype(bool)
         inner = np.zeros((h, w), bool)
         b = cfg.border_margin_px + 1
         inner[b : h - b, b : w - b] = True
-        border = cv2.dilate((~valid | ~inner).astype(np.uint8), _disk(2 * cfg.split_px + 3)).astype(bool)
+        for split in (0, cfg.split_px):
+            cut = cv2.erode(m, _disk(2 * split + 1)) if split else m
+            n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(cut, connectivity=8)
+            border = cv2.dilate((~valid | ~inner).astype(np.uint8), _disk(2 * split + 3)).astype(bool)
+            arm = np.zeros((h, w), bool)
+            kept = []
+            for k in range(1, n_cc):
+                comp = labels == k
+                if (comp & border).any():
+                    arm |= comp  # the arm (it leaves the frame) or a registration artefact at the edge
+                    continue
+                if (
+                    stats[k, cv2.CC_STAT_AREA] < cfg.min_moved_area_frac * h * w
+                    or not (comp & near_hand).any()
+                ):
+                    continue
+                kept.append(comp)
+            if kept:
+                break
         keep = np.zeros((h, w), bool)
-        arm = np.zeros((h, w), bool)
-        kept = []
-        for k in range(1, n_cc):
-            comp = labels == k
-            if (comp & border).any():
-                arm |= comp  # the arm (it leaves the frame) or a registration artefact at the edge
-                continue
-            if stats[k, cv2.CC_STAT_AREA] < cfg.min_moved_area_frac * h * w or not (comp & near_hand).any():
-                continue
-            kept.append(comp)
-        grow = _disk(2 * cfg.split_px + 3)
+        grow = _disk(2 * split + 3)
         arm = cv2.dilate(arm.astype(np.uint8), grow).astype(bool)
         for comp in kept:
             comp = cv2.dilate(comp.astype(np.uint8), grow).astype(bool) & (m > 0) & ~arm

@@ -204,6 +204,7 @@ class ClipPlan:
     cams: list[np.ndarray]
     contact_frame: int
     light: dict
+    hand: object  # HandModel
 
 
 def _place_target(spec: O.ObjectSpec, side_sign: float, rng) -> np.ndarray:
@@ -261,7 +262,7 @@ def _grasp_frame(spec, obj_pose, mode_dir, side_sign, hand, hcfg):
     R = np.stack([x, y, n], axis=1)
     r = float(g["radius"])
     ph = hand.palm_half
-    x_off = ph[0] - 0.014 * hand.scale
+    x_off = ph[0] * hcfg.bar_position
     gap = 0.002
     p = c_w - n * (r + ph[2] + gap) - x * x_off
     closed = close_on_bar(hand, (x_off, 0.0, ph[2] + r + gap), (0.0, 1.0, 0.0), r, float(g["length"]) / 2, hcfg)
@@ -325,7 +326,7 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
     # camera looking down, "higher" projects back onto the object
     p_hover = pg - fwd * config.hover_back_m + out * config.hover_out_m + np.array([0, 0, config.hover_up_m])
     p_drift = p_hover + (pg - p_hover) * config.drift_fraction
-    p_start = p_hover + 0.6 * (shoulder - p_hover) + out * 0.05
+    p_start = p_hover + 0.9 * (shoulder - p_hover) + out * 0.05
     R_start = _rot((0, 0, 1), s * 0.5) @ _rot(cam_right, 0.3) @ Rg
     R_hover = _rot((0, 0, 1), s * 0.2) @ Rg
 
@@ -404,10 +405,9 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
         "ambient": round(float(rng.uniform(*config.light_ambient)), 4),
         "diffuse": round(float(rng.uniform(*config.light_diffuse)), 4),
         "specular": round(float(rng.uniform(*config.light_specular)), 4),
-        "hand": hand,
     }
     return ClipPlan(spec, obj_pose, distractors, side, palm_g, closed, palm_poses, closure, obj_poses, joint_q, cams,
-                    contact_frame if contact_frame is not None else n - 1, light)
+                    contact_frame if contact_frame is not None else n - 1, light, hand)
 
 
 # --------------------------------------------------------------------------------------- realism
@@ -482,7 +482,7 @@ class _World:
         for dspec, T in plan.distractors:
             self.distractors.append(O.spawn_object(dspec, self.cid, T[:3, 3], O.matrix_to_quat(T[:3, :3]),
                                                    fixed=True, collision=False))
-        self.hand_model = plan.light["hand"]
+        self.hand_model = plan.hand
         self.hand = build_hand(self.hand_model, self.cid)
         self.hand_links = np.array(self.hand_model.hand_links)
         self.kw = kw
@@ -647,7 +647,7 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
     dump_pickle(pkl, clip_dir / "detections.pkl")
     write_lines(clip_dir / "gt_frames.jsonl", gt_lines)
     write_npz_deterministic(clip_dir / "masks.npz", masks)
-    hm = plan.light["hand"]
+    hm = plan.hand
     meta = {
         "clip_id": clip_id,
         "category": category,
@@ -670,10 +670,11 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
             "exposure_gain": [round(g, 4) for g in real["gain"]],
         },
         "hand": hm.to_json(),
-        "light": {k: v for k, v in plan.light.items() if k != "hand"},
+        "light": plan.light,
         "distractors": [{"category": d.category, "position": _r3(T[:3, 3])} for d, T in plan.distractors],
         "formats": [f for f in FORMATS if f in formats],
         "files": {"masks": "masks.npz", "frames": "frames/frame_{:010d}.jpg (1-based)"},
+        "config": config.to_json(),
     }
     write_json(clip_dir / "gt.json", meta)
     return clip_dir

@@ -41,7 +41,10 @@ class HandConfig:
     thumb_radius: float = 0.0105
     thumb_base: tuple[float, float, float] = (-0.022, -0.036, 0.004)
     thumb_dir: tuple[float, float, float] = (0.55, -0.83, 0.0)
-    max_flex_deg: float = 95.0
+    max_flex_deg: float = 100.0
+    # where a held bar crosses the palm, as a fraction of the palm half-length from its centre towards the
+    # knuckles: deep in the palm (power grasp), so the fingers wrap it and the hand's skin centres on it
+    bar_position: float = 0.5
     flex_step_deg: float = 1.5
     scale_range: tuple[float, float] = (0.92, 1.08)
     wrist_length: float = 0.05

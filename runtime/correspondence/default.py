@@ -39,8 +39,9 @@ replicated around it). Optionally (``canonical_orientation``) it is first turned
 so the object's major axis is horizontal, after which two objects in any poses
 differ by one of the square's 8 symmetries plus shape. The 8 variants'
 descriptors are read off the source's filtered maps (the filters commute with
-the square's symmetries), so a map costs one filter pass over [source, target]
-as one multi-channel batch.
+the square's symmetries), so a map costs one filter pass per image; the last
+target's dense descriptors are kept, since a query maps k memories onto one
+target.
 """
 
 from __future__ import annotations
@@ -64,6 +65,13 @@ class DaisyConfig:
     ring_points: int = 8
     orientations: int = 8
 
+    def __post_init__(self):
+        if self.radius <= 0 or self.rings < 1 or self.ring_points < 1:
+            raise ValueError(f"DaisyConfig: radius > 0, rings >= 1 and ring_points >= 1 needed, got {self}")
+        # Quarter turns and flips must map orientation bins onto bins (see _orientation_perm).
+        if self.orientations < 4 or self.orientations % 4:
+            raise ValueError(f"DaisyConfig.orientations must be a multiple of 4, got {self.orientations}")
+
 
 @dataclass(frozen=True)
 class DefaultConfig:
@@ -75,9 +83,9 @@ class DefaultConfig:
     shape: DaisyConfig = field(default_factory=lambda: DaisyConfig(radius=40.0))
     pre_blur_sigma: float = 1.0  # grey image smoothing before gradients, px
     w_appearance: float = 1.0
-    w_shape: float = 1.0
+    w_shape: float = 2.0
     w_thinness: float = 0.5
-    w_position: float = 1.0
+    w_position: float = 0.5
     w_foreground: float = 0.5
     w_colour: float = 0.2
     position_grid: int = 7  # RBF centres per axis over [-position_extent, position_extent]
@@ -105,9 +113,19 @@ class DefaultConfig:
     fit_margin: float = 0.0  # margin around the fitted box in the working square
     max_zoom: float = 4.0  # at most this many working px per resized-crop px
 
+    def __post_init__(self):
+        if self.work_size < 16:
+            raise ValueError(f"DefaultConfig.work_size must be at least 16 px, got {self.work_size}")
+
     @property
     def tag(self) -> str:
-        return f"default-daisy-{BACKEND_VERSION}"
+        """``default-daisy-v1``, plus a hash of the parameters when they are not the defaults."""
+        import hashlib
+
+        base = f"default-daisy-{BACKEND_VERSION}"
+        if self == DefaultConfig():
+            return base
+        return base + "+" + hashlib.sha256(repr(self).encode()).hexdigest()[:8]
 
 
 # ---------------------------------------------------------------- preprocessing
@@ -503,6 +521,29 @@ class DefaultBackend:
     def __init__(self, config: DefaultConfig | None = None):
         self.config = config or DefaultConfig()
         self.id = self.config.tag
+        self._target_cache: tuple[bytes, tuple] | None = None
+
+    def _target(self, tgt: np.ndarray):
+        """The target's working frame and dense descriptors ``[S*S, D]``. The last
+        target is kept: a query maps the points of k memories onto one target."""
+        import hashlib
+
+        import cv2
+
+        key = hashlib.blake2b(tgt.tobytes(), digest_size=16).digest() + repr(tgt.shape).encode()
+        cached = self._target_cache  # one read: another thread may replace it meanwhile
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        cfg = self.config
+        tp = _prepare(tgt, cfg)
+        grey = cv2.cvtColor(tp.rgb, cv2.COLOR_RGB2GRAY)[None].astype(np.float32) / 255.0
+        app = _daisy_layers(grey, cfg.appearance, cfg.pre_blur_sigma)
+        shp = _daisy_layers(tp.mask[None].astype(np.float32), cfg.shape, 0.0)
+        blocks = [_daisy_dense(app, 0, cfg.appearance), _daisy_dense(shp, 0, cfg.shape)]
+        tdesc = self._assemble(blocks + _ObjectFrame(tp.rgb, tp.mask, cfg).dense())  # [S, S, D]
+        out = (tp, tdesc.reshape(cfg.work_size * cfg.work_size, -1))
+        self._target_cache = (key, out)
+        return out
 
     # Block order: appearance DAISY, shape DAISY, then the _ObjectFrame blocks.
     def _weights(self) -> np.ndarray:
@@ -527,7 +568,7 @@ class DefaultBackend:
         pts = check_points(source_points, src, "source points")
 
         sp = _prepare(src, cfg, keep_points=pts)
-        tp = _prepare(tgt, cfg)
+        tp, tflat = self._target(tgt)
         s = cfg.work_size
         wpts = sp.to_work(pts)
         names = tuple(cfg.variants)
@@ -535,18 +576,11 @@ class DefaultBackend:
             raise ValueError(f"DefaultConfig.variants must be a non-empty subset of {VARIANT_NAMES}")
         v_pts = [transform_points(wpts, (s, s), n) for n in names]
 
-        # One batch of filters for [source, target]; the 8 source variants are read
-        # off the source's maps exactly (see _daisy_sparse and _ObjectFrame.at).
-        grey = np.stack([cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in (sp.rgb, tp.rgb)]).astype(np.float32) / 255.0
-        masks = np.stack([sp.mask, tp.mask]).astype(np.float32)
+        # The source is filtered once; the 8 variants are read off its maps exactly
+        # (see _daisy_sparse and _ObjectFrame.at).
+        grey = cv2.cvtColor(sp.rgb, cv2.COLOR_RGB2GRAY)[None].astype(np.float32) / 255.0
         app_layers = _daisy_layers(grey, cfg.appearance, cfg.pre_blur_sigma)
-        shp_layers = _daisy_layers(masks, cfg.shape, 0.0)
-
-        tframe = _ObjectFrame(tp.rgb, tp.mask, cfg)
-        tdesc = self._assemble(
-            [_daisy_dense(app_layers, 1, cfg.appearance), _daisy_dense(shp_layers, 1, cfg.shape)] + tframe.dense()
-        )  # [S, S, D]
-        tflat = tdesc.reshape(s * s, -1)
+        shp_layers = _daisy_layers(sp.mask[None].astype(np.float32), cfg.shape, 0.0)
 
         sframe = _ObjectFrame(sp.rgb, sp.mask, cfg)
         sdesc = []

@@ -54,8 +54,20 @@ class DiftConfig:
     prompt_template: str = "a photo of a {category}"
     empty_prompt: str = "a photo of an object"  # when no category is given
     seed: int = 0
-    max_batch: int = 72  # UNet images per call; (8 variants + target) x 8 draws = 72 is one call
+    # UNet images per call; (8 variants + target) x 8 draws = 72 is one call. Halved
+    # automatically on a CUDA out-of-memory error.
+    max_batch: int = 72
     variants: tuple[str, ...] = VARIANT_NAMES
+
+    def __post_init__(self):
+        if self.img_size < 8 or self.img_size % 8:
+            raise ValueError(f"DiftConfig.img_size must be a positive multiple of 8 (the VAE's stride), got {self.img_size}")
+        if not 0 <= self.t < 1000:
+            raise ValueError(f"DiftConfig.t must be a training timestep in [0, 1000), got {self.t}")
+        if self.ensemble_size < 1 or self.max_batch < 1:
+            raise ValueError("DiftConfig.ensemble_size and max_batch must be at least 1")
+        if "{category}" not in self.prompt_template:
+            raise ValueError(f"DiftConfig.prompt_template must contain '{{category}}', got {self.prompt_template!r}")
 
     def prompt(self, category: str | None) -> str:
         cat = (category or "").strip().replace("_", " ")
@@ -188,10 +200,19 @@ class DiftModel:
             ts = torch.full((e * b,), int(cfg.t), dtype=torch.long, device=self.device)
             noisy = self.scheduler.add_noise(lat, noise, ts)
             emb = self.text_embedding(prompt)
-            feats = []
-            for i in range(0, e * b, max(1, int(cfg.max_batch))):
-                chunk = noisy[i:i + cfg.max_batch]
-                feats.append(self._up_features(chunk, ts[: len(chunk)], emb.expand(len(chunk), -1, -1), cfg))
+            feats, i, step = [], 0, max(1, int(cfg.max_batch))
+            while i < e * b:
+                chunk = noisy[i:i + step]
+                try:
+                    feats.append(self._up_features(chunk, ts[: len(chunk)], emb.expand(len(chunk), -1, -1), cfg))
+                except torch.cuda.OutOfMemoryError:
+                    if len(chunk) == 1:
+                        raise
+                    # A smaller GPU: retry this chunk in halves (same result, more calls).
+                    torch.cuda.empty_cache()
+                    step = max(1, len(chunk) // 2)
+                    continue
+                i += len(chunk)
             ft = torch.cat(feats).float().reshape(e, b, *feats[0].shape[1:]).mean(0)
         return ft
 

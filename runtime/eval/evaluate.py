@@ -16,7 +16,7 @@ are therefore exactly what separate queries would give, at a fraction of the cos
 from __future__ import annotations
 
 import zlib
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
@@ -62,6 +62,7 @@ class ImageResult:
     retrieval_similarity: float
     correspondence_similarity: float
     memory_sr: list[float]  # SR of every retrieved memory's mapped point (diagnostics)
+    alt_selection: dict  # SR had the other selection rule picked among the same k memories
     memory_categories: list[str]
     timings: dict[str, float]
 
@@ -83,7 +84,7 @@ def _clip_point(p, w: int, h: int) -> tuple[float, float]:
 
 def evaluate(dataset: Dataset, query, config: EvalConfig = EvalConfig(), progress: bool = True) -> dict:
     """Score ``query`` (an :class:`~runtime.query.AffordanceQuery`) on ``dataset``; returns the results dict."""
-    from runtime.query import choose_among_first
+    from runtime.query import QueryConfig, choose_among_first
 
     ks = config.ks()
     kmax = max(ks)
@@ -112,14 +113,20 @@ def evaluate(dataset: Dataset, query, config: EvalConfig = EvalConfig(), progres
             warnings.append(f"{sample.key}: skipped, {exc}")
             return
         pts: dict[str, tuple[float, float]] = {}
+        qcfg = getattr(query, "config", None)
         for k in ks:
-            _, p = choose_among_first(ans, k)
+            _, p = choose_among_first(ans, k, qcfg)
             pts[method_name(k)] = p
+        # diagnostics: the other selection rule on the same mapped memories
+        other = "consensus" if (qcfg is None or qcfg.selection == "similarity") else "similarity"
+        alt_cfg = replace(qcfg, selection=other) if qcfg is not None else QueryConfig(selection=other)
+        _, alt_point = choose_among_first(ans, config.main_k, alt_cfg)
         qb = ans.box  # the box clipped to the image
         pts[CENTRE] = _clip_point(((qb[0] + qb[2]) / 2, (qb[1] + qb[3]) / 2), w, h)
         pts[RANDOM] = _clip_point(random_point_in_box(qb, sample.key, config.seed), w, h)
         in_heat = {m: _clip_point(np.asarray(p) * scale, hw, hh) for m, p in pts.items()}
         scores = {m: M.score_point(p, heat, config.gt_threshold) for m, p in in_heat.items()}
+        alt_sr = M.success(_clip_point(np.asarray(alt_point) * scale, hw, hh), heat, config.gt_threshold)
         mem_sr = [
             M.success(_clip_point(np.asarray(m.mapped_point) * scale, hw, hh), heat, config.gt_threshold)
             for m in ans.memories
@@ -140,6 +147,7 @@ def evaluate(dataset: Dataset, query, config: EvalConfig = EvalConfig(), progres
                 retrieval_similarity=float(best.retrieval_similarity),
                 correspondence_similarity=float(best.correspondence_similarity),
                 memory_sr=mem_sr,
+                alt_selection={"rule": other, "sr": alt_sr},
                 memory_categories=[m.category for m in ans.memories],
                 timings={k: float(v) for k, v in ans.timings.items()},
             )
@@ -219,6 +227,8 @@ def summarise(results: list[ImageResult], config: EvalConfig, warnings, query, d
             "sr_mean_retrieved": float(np.mean([np.mean(r.memory_sr) for r in rows])),
             "sr_first_retrieved": float(np.mean([r.memory_sr[0] for r in rows])),
             "chosen_same_category": float(np.mean([r.chosen_category == r.category for r in rows])),
+            "sr_other_selection": float(np.mean([r.alt_selection["sr"] for r in rows])),
+            "other_selection": rows[0].alt_selection["rule"],
         }
     unseen_choice: dict[str, dict[str, int]] = {}
     for r in groups["unseen"]:

@@ -109,13 +109,15 @@ def markdown(res: dict, title: str = "Affordance evaluation") -> str:
         "(retrieval and mapping good, choice wrong), the mean over retrieved memories (how well "
         "correspondence maps a typical retrieved memory) and the share of answers from the object's own category.",
         "",
-        "| group | SR chosen | SR best retrieved | SR mean retrieved | SR first retrieved | same category |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| group | SR chosen | SR best retrieved | SR mean retrieved | SR first retrieved | same category "
+        "| SR other selection rule |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for g, d in res["diagnostics"].items():
         lines.append(
             f"| {g} | {_f(d['sr_chosen'])} | {_f(d['sr_any_retrieved'])} | {_f(d['sr_mean_retrieved'])} | "
-            f"{_f(d['sr_first_retrieved'])} | {_f(d['chosen_same_category'])} |"
+            f"{_f(d['sr_first_retrieved'])} | {_f(d['chosen_same_category'])} | "
+            f"{_f(d['sr_other_selection'])} ({d['other_selection']}) |"
         )
     if res["unseen_chosen_categories"]:
         lines += ["", "Unseen categories answered from (memory category: count):", ""]

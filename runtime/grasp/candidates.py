@@ -54,13 +54,14 @@ class SamplerConfig:
     axis_neighbours: int = 30  # k of the PCA neighbourhood for a part's long axis
     friction_coef: float = 0.6  # friction cone half-angle = atan(mu)
     min_width: float = 0.003
-    num_seeds: int = 40
+    num_seeds: int = 32
     pairs_per_seed: int = 3  # antipodal partners kept per seed point
     enclosure_axes: int = 4  # horizontal closing axes per seed (first one across the part's long axis)
     # also close vertically (fingers above/below a horizontal bar, e.g. a drawer handle), approaching
     # horizontally from this many directions around the vertical (0 = off)
     vertical_yaws: int = 8
-    approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0, 90.0, -90.0)
+    vertical_tilts_deg: tuple[float, ...] = (0.0, 45.0)  # those approaches also tilted this much downwards
+    approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     focus_fraction: float = 0.7  # share of seeds drawn near p* (the rest uniformly)
     focus_radius: float = 0.03
     grasp_depth: float = 0.015  # grasp centre sits this far below the first surface hit
@@ -377,8 +378,11 @@ def sample_antipodal(
         vr = []
         for k in range(cfg.vertical_yaws):
             t = 2 * np.pi * k / cfg.vertical_yaws
-            x = np.cos(t) * side + np.sin(t) * other
-            vr.append(np.stack([x, up, np.cross(x, up)], axis=1))
+            h = np.cos(t) * side + np.sin(t) * other
+            for tilt in np.deg2rad(cfg.vertical_tilts_deg):
+                x = np.cos(tilt) * h - np.sin(tilt) * up
+                y = np.sin(tilt) * h + np.cos(tilt) * up
+                vr.append(np.stack([x, y, np.cross(x, y)], axis=1))
         vr = np.array(vr)
         useeds = np.array(sorted(set(owners.tolist())), int)
         rots = np.concatenate([rots, np.tile(vr, (len(useeds), 1, 1))])

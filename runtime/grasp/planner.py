@@ -15,7 +15,15 @@ import numpy as np
 
 from abc_memory.errors import InputError
 from runtime.grasp.candidates import Grasp, GripperConfig, SamplerConfig, from_graspnet, sample_antipodal
-from runtime.grasp.pointcloud import Camera, PointCloudConfig, contact_point_3d, object_cloud, subsample
+from runtime.grasp.pointcloud import (
+    Camera,
+    PointCloudConfig,
+    backproject,
+    contact_point_3d,
+    object_cloud,
+    subsample,
+    valid_depth,
+)
 from runtime.grasp.select import SelectConfig, select_grasp
 
 
@@ -29,6 +37,7 @@ class GraspConfig:
     gripper: GripperConfig = GripperConfig()
     scene_stride: int = 2  # every n-th pixel of the whole view feeds the collision check
     scene_radius: float = 0.2  # ... within this distance of the object cloud's centre
+    scene_window: float = 0.75  # ... in a pixel window this many object sizes around the object
 
 
 @dataclass
@@ -94,12 +103,9 @@ class GraspPlanner:
         cloud = object_cloud(depth, camera, mask=mask, box=box, cfg=cfg.cloud)
         world = cloud.world_frame
         p_star, pix = contact_point_3d(point_2d, depth, camera, cloud, cfg.cloud)
-        scene = object_cloud(depth, camera, cfg=cfg.cloud) if cfg.scene_stride else None
         scene_pts = None
-        if scene is not None:
-            sp = scene.points[:: max(cfg.scene_stride, 1)]
-            centre = cloud.points.mean(0)
-            scene_pts = sp[np.linalg.norm(sp - centre, axis=1) <= cfg.scene_radius]
+        if cfg.scene_stride:
+            scene_pts = self._scene_points(depth, camera, cloud)
         t1 = time.perf_counter()
         # Without a world frame the "up" direction is towards the camera and no table is known.
         up = np.array([0.0, 0.0, 1.0]) if world else np.array([0.0, 0.0, -1.0])
@@ -129,6 +135,25 @@ class GraspPlanner:
             ik_error=sel.ik_error,
             candidate_source=source,
         )
+
+
+    def _scene_points(self, depth, camera, cloud) -> np.ndarray:
+        """Every observed point (object, table-top clutter, cabinet) near the object, for the
+        collision check: a pixel window around the object, every ``scene_stride``-th pixel."""
+        cfg = self.config
+        us, vs = cloud.pixels[:, 0], cloud.pixels[:, 1]
+        grow = int(max(us.max() - us.min(), vs.max() - vs.min()) * cfg.scene_window)
+        h, w = depth.shape
+        u0, u1 = max(int(us.min()) - grow, 0), min(int(us.max()) + grow + 1, w)
+        v0, v1 = max(int(vs.min()) - grow, 0), min(int(vs.max()) + grow + 1, h)
+        st = max(cfg.scene_stride, 1)
+        sub = depth[v0:v1:st, u0:u1:st]
+        vv, uu = np.mgrid[v0:v1:st, u0:u1:st]
+        ok = valid_depth(sub, cfg.cloud)
+        pts = camera.to_world(backproject(uu[ok].astype(float), vv[ok].astype(float), sub[ok].astype(float), camera))
+        if camera.cam_to_world is not None and cfg.cloud.table_z is not None:
+            pts = pts[pts[:, 2] > cfg.cloud.table_z + cfg.cloud.table_margin]
+        return pts[np.linalg.norm(pts - cloud.points.mean(0), axis=1) <= cfg.scene_radius]
 
 
 def _replace(cfg, **kw):

@@ -176,3 +176,12 @@ def test_unexpected_errors_are_500_json_without_traceback(tool_scene):
         err(r, 500, "internal_error")
         assert "boom" not in r.text
         err(c.get("/v1/memory/stats"), 503, "no_store")
+
+
+def test_serve_cli_refuses_bad_arguments(tmp_path, capsys):
+    from abc_memory.cli import main
+
+    assert main(["serve", "--store", str(tmp_path / "missing")]) == 2
+    assert "no such store" in capsys.readouterr().err
+    assert main(["serve", "--store", str(tmp_path), "--port", "70000"]) == 2
+    assert "--port" in capsys.readouterr().err

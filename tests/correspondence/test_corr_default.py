@@ -113,6 +113,7 @@ def test_foreground_mask_finds_the_object():
 
 def test_no_variants_config_only_tries_rot0(mug):
     b = get_backend("default", config=DefaultConfig(variants=("rot0",)))
+    assert b.id.startswith("default-daisy-v1+") and b.id != get_backend("default").id
     res = b.map_points(mug.rgb, _pts(mug), transform_image(mug.rgb, "rot180"))
     assert list(res.variant_scores) == ["rot0"] and res.variant == "rot0"
 
@@ -132,6 +133,13 @@ def test_bad_inputs_say_what_is_wrong(backend, mug):
         backend.map_points(mug.rgb, [[1, 1]], np.zeros((2, 9, 3), np.uint8))
 
 
+def test_configs_are_checked():
+    with pytest.raises(ValueError, match="multiple of 4"):
+        DaisyConfig(radius=5.0, orientations=6)
+    with pytest.raises(ValueError, match="work_size"):
+        DefaultConfig(work_size=8)
+
+
 def test_get_backend_refuses_unknown_names_and_options():
     with pytest.raises(UserError, match="unknown correspondence backend 'sift'"):
         get_backend("sift")
@@ -139,3 +147,12 @@ def test_get_backend_refuses_unknown_names_and_options():
         get_backend("default", model_path="/somewhere")
     with pytest.raises(UserError, match="no option"):
         get_backend("default", colour=True)
+
+
+def test_target_cache_never_mixes_targets(mug):
+    a, b = render_object("pan", seed=11).rgb, render_object("knife", seed=12).rgb
+    pts = _pts(mug)
+    shared = get_backend("default")
+    got = [shared.map_points(mug.rgb, pts, t).target_points for t in (a, b, a)]
+    fresh = [get_backend("default").map_points(mug.rgb, pts, t).target_points for t in (a, b)]
+    assert np.array_equal(got[0], fresh[0]) and np.array_equal(got[1], fresh[1]) and np.array_equal(got[2], fresh[0])

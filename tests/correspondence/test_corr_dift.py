@@ -126,3 +126,32 @@ def test_corrupt_weights_are_a_user_error(tiny_sd_path, tmp_path):
             f.write_bytes(b"not a safetensors file")
     with pytest.raises(UserError, match="cannot load"):
         get_backend("dift", model_path=bad, device="cpu")
+
+
+def test_out_of_memory_halves_the_batch(backend, monkeypatch):
+    import torch
+
+    src, tgt = _image(5), _image(6)
+    want = backend.map_points(src, PTS, tgt, return_maps=True)
+    real = type(backend.model)._up_features
+    sizes = []
+
+    def small_gpu(self, latents, *a, **k):
+        sizes.append(len(latents))
+        if len(latents) > 5:
+            raise torch.cuda.OutOfMemoryError("CUDA out of memory (simulated)")
+        return real(self, latents, *a, **k)
+
+    monkeypatch.setattr(type(backend.model), "_up_features", small_gpu)
+    got = backend.map_points(src, PTS, tgt, return_maps=True)
+    assert sizes[:2] == [18, 9] and sum(s for s in sizes if s <= 5) == 18  # 18 -> 9 -> 4 4 4 4 2
+    np.testing.assert_allclose(got.maps, want.maps, atol=1e-4)
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError, match="multiple of 8"):
+        DiftConfig(img_size=30)
+    with pytest.raises(ValueError, match="timestep"):
+        DiftConfig(t=1000)
+    with pytest.raises(ValueError, match="category"):
+        DiftConfig(prompt_template="a photo")

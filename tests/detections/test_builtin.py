@@ -113,7 +113,7 @@ def test_on_synthetic_clip(tmp_path):
     from abc_memory.detections.jsonl import load_jsonl
     from abc_memory.sources import open_source
 
-    config = clips.ClipConfig(duration_s=1.5)
+    config = clips.ClipConfig(duration_s=1.0)
     try:
         d = clips.render_clip("mug", 11, tmp_path / "mug_000", "mug_000", ("mp4",), config)
     except TypeError:  # pragma: no cover - generator API changed

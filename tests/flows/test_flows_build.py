@@ -144,6 +144,16 @@ def test_second_run_does_no_work_and_a_changed_video_is_rebuilt(reference, inbox
     hashes = set(MemoryStore.open(store).sql("SELECT DISTINCT source_hash FROM sources").column(0).to_pylist())
     assert built[0]["source_hash"] in hashes
 
+    # without Prefect's cache (deleted), the store's sources table still says every video is done
+    shutil.rmtree(store / ".prefect-results")
+    fourth = build_memory_flow(str(box), str(store), detector=DETECTOR)
+    assert fourth["counts"]["in-store"] == len(fourth["videos"]) and len(calls) == 1
+    # --rebuild builds everything again and adds nothing (records are content-addressed)
+    n = MemoryStore.open(store).count()
+    fifth = build_memory_flow(str(box), str(store), detector=DETECTOR, rebuild=True)
+    assert fifth["counts"]["built"] == len(fifth["videos"]) and len(calls) == 1 + len(fifth["videos"])
+    assert sum(v["added"] for v in fifth["videos"]) == 0 and MemoryStore.open(store).count() == n
+
 
 def test_same_memory_from_dask_and_process_runners(reference, inbox, tmp_path):
     from flows.build_flow import build_memory_flow

@@ -113,7 +113,9 @@ def test_serve_builds_a_video_dropped_into_the_inbox(request, tmp_path):
                               start_new_session=True)
     serve = None
     try:
+        t0 = time.time()
         _wait_healthy(api, server, 120)
+        print(f"server healthy after {time.time() - t0:.1f} s")
         serve_env = {**env, "PREFECT_API_URL": api}
         serve = subprocess.Popen(
             [sys.executable, "-m", "abc_memory.cli", "flows", "serve", "--inbox", str(inbox), "--store", str(store),
@@ -124,6 +126,7 @@ def test_serve_builds_a_video_dropped_into_the_inbox(request, tmp_path):
         procs = [("prefect server", server), ("flows serve", serve)]
         first = str((inbox / "cup" / clips["cup"][0].name / "video.mp4").resolve())
         _wait_for(lambda: first in _stored_sources(store), 150, "the first video to be built", procs)
+        print(f"first video built after {time.time() - t0:.1f} s")
 
         # drop a new video while it runs: copied under a hidden name, then renamed into place
         src = clips["knife"][1]
@@ -132,6 +135,7 @@ def test_serve_builds_a_video_dropped_into_the_inbox(request, tmp_path):
         hidden.rename(inbox / "knife" / src.name)
         dropped = str((inbox / "knife" / src.name / "video.mp4").resolve())
         _wait_for(lambda: dropped in _stored_sources(store), 150, "the dropped video to be built", procs)
+        print(f"dropped video built after {time.time() - t0:.1f} s")
 
         from abc_memory.store import MemoryStore
 

@@ -167,3 +167,25 @@ def test_unknown_encoder_id_without_path(tmp_path):
 def test_helpers():
     assert check_box((-5, -5, 20, 30), 10, 10) == (0.0, 0.0, 10.0, 10.0)
     assert box_from_mask(np.pad(np.ones((2, 3)), ((1, 0), (4, 0))), (3, 7)) == (4.0, 1.0, 7.0, 3.0)
+
+
+def test_workers_do_not_change_the_answer(fake_store):
+    img, box = scene_with(object_image(body=(150, 60, 60), size=(60, 40)))
+    a = make_query(fake_store, workers=1).query(img, box=box, k=5).to_json()
+    b = make_query(fake_store, workers=3).query(img, box=box, k=5).to_json()
+    a.pop("timings_s"), b.pop("timings_s")
+    assert a == b
+
+
+def test_consensus_selection():
+    from runtime.query import RetrievedMemory, select
+
+    def mem(pt, sim):
+        return RetrievedMemory("i", "c", 0.5, sim, pt, np.zeros((5, 2)), np.zeros((5, 2)))
+
+    mems = [mem((10, 10), 0.9), mem((50, 50), 0.8), mem((52, 50), 0.8), mem((49, 51), 0.7)]
+    assert select(mems, QueryConfig(), 100.0) == 0  # the paper: highest similarity
+    assert select(mems, QueryConfig(selection="consensus"), 100.0) in (1, 2, 3)  # three agree near (50, 50)
+    assert select(mems[:1], QueryConfig(selection="consensus"), 100.0) == 0
+    with pytest.raises(ValueError, match="selection"):
+        QueryConfig(selection="vote")

@@ -97,14 +97,18 @@ def test_ground_truth_consistent(runs):
                 assert f["hand_occludes_object"]
             else:
                 assert f["contact_state"] == "no_contact"
-        # at F_j the skin inside hand box & object box lies on (or right next to) the affordance part
+        # at F_j the skin inside hand box & object box lies on the affordance part: its centroid (what the
+        # memory builder keeps as the contact point) is on or right next to the part
         hb, ob = gt.frames[fj]["hand_box"], gt.frames[fj]["object_box"]
         x1, y1 = int(max(hb[0], ob[0])), int(max(hb[1], ob[1]))
         x2, y2 = int(min(hb[2], ob[2])), int(min(hb[3], ob[3]))
         skin = np.zeros_like(gt.hand_mask(fj))
         skin[y1:y2, x1:x2] = gt.hand_mask(fj)[y1:y2, x1:x2]
-        near_part = cv2.dilate(gt.affordance_mask(fj).astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
-        assert skin.sum() > 20 and (skin & near_part).sum() / skin.sum() > 0.5
+        assert skin.sum() > 20
+        ys, xs = np.nonzero(skin)
+        dist = cv2.distanceTransform((~gt.affordance_mask(fj)).astype(np.uint8), cv2.DIST_L2, 3)
+        diag = float(np.hypot(ob[2] - ob[0], ob[3] - ob[1]))
+        assert dist[int(ys.mean()), int(xs.mean())] <= max(6.0, 0.08 * diag)
         # before contact there are frames where the hand is in view and does not cover the object
         clear = [f for f in gt.frames[:fj] if f["hand_box"] and not f["hand_occludes_object"]]
         assert len(clear) >= 5

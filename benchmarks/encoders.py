@@ -1,0 +1,97 @@
+"""Encoder throughput and retrieval sanity: the default descriptor against a plain-resize baseline.
+
+Speed: crops/s of ``get_encoder("default")`` on random-size crops, against the cost of just
+resizing the same crops to 64x64 in the same run (``ratio``: how many resizes one encode costs).
+Quality: top-1 shape retrieval across colours on drawn objects (disc / bar / mug-with-handle),
+against raw 16x16 thumbnails as the baseline descriptor.
+Writes ``benchmarks/results/encoders.json`` and ``.md``. Run: ``python benchmarks/encoders.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "encoders"))
+
+
+def main() -> int:
+    from test_encoders import shape_crop
+
+    from abc_memory.encoders import get_encoder
+
+    enc = get_encoder("default")
+    rng = np.random.default_rng(0)
+    crops = [
+        rng.integers(0, 255, (int(rng.integers(32, 256)), int(rng.integers(32, 256)), 3), dtype=np.uint8)
+        for _ in range(2000)
+    ]
+    enc.encode(crops[:10])
+    t = time.perf_counter()
+    enc.encode(crops)
+    t_enc = time.perf_counter() - t
+    t = time.perf_counter()
+    for c in crops:
+        cv2.resize(c, (64, 64), interpolation=cv2.INTER_AREA)
+    t_resize = time.perf_counter() - t
+
+    kinds = ["disc", "bar", "mug"]
+    colours = [(200, 30, 30), (30, 160, 40), (40, 60, 200), (220, 200, 40), (150, 40, 160), (20, 20, 20)]
+    gallery, labels, queries, qlabels = [], [], [], []
+    for k in kinds:
+        for ci, c in enumerate(colours):
+            for r in range(3):
+                img = shape_crop(
+                    k, c, size=(int(rng.integers(70, 130)), int(rng.integers(90, 160))), seed=100 * ci + r
+                )
+                (gallery if ci < 3 else queries).append(img)
+                (labels if ci < 3 else qlabels).append(k)
+
+    def thumb(ims):
+        v = np.stack(
+            [cv2.resize(i, (16, 16), interpolation=cv2.INTER_AREA).astype(np.float32).ravel() for i in ims]
+        )
+        v -= v.mean(axis=1, keepdims=True)
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    def top1(g, q):
+        best = np.argmax(q @ g.T, axis=1)
+        return float(np.mean([labels[b] == ql for b, ql in zip(best, qlabels)]))
+
+    result = {
+        "encoder_id": enc.id,
+        "dim": enc.dim,
+        "crops": len(crops),
+        "crops_per_s": round(len(crops) / t_enc, 1),
+        "resize_per_s": round(len(crops) / t_resize, 1),
+        "ratio_encode_over_resize": round(t_enc / t_resize, 2),
+        "shape_top1_default": top1(enc.encode(gallery), enc.encode(queries)),
+        "shape_top1_thumbnail_baseline": top1(thumb(gallery), thumb(queries)),
+        "queries": len(queries),
+    }
+    out = ROOT / "benchmarks" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "encoders.json").write_text(json.dumps(result, indent=2))
+    md = [
+        "# Default encoder",
+        "",
+        f"`{enc.id}` (dim {enc.dim}): **{result['crops_per_s']} crops/s** on {len(crops)} random-size crops "
+        f"(a bare 64x64 resize of the same crops: {result['resize_per_s']}/s; ratio {result['ratio_encode_over_resize']}).",
+        "",
+        f"Shape retrieval across unseen colours (top-1, {len(queries)} queries): default "
+        f"{result['shape_top1_default']:.3f} vs 16x16 thumbnail baseline {result['shape_top1_thumbnail_baseline']:.3f}.",
+    ]
+    (out / "encoders.md").write_text("\n".join(md) + "\n")
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
