@@ -408,7 +408,9 @@ def build_clip(
     ``detector``: ``"builtin"`` runs the built-in detector on the decoded frames;
     ``"jsonl"``/``"hoa"`` read ``detections_path`` (default: the synthetic clip
     folder's ``detections.jsonl``/``detections.pkl``). ``encoder``: an encoder
-    object (default: ``get_encoder("default")``).
+    object (default: ``get_encoder("default")``). A clip damaged part-way is rejected
+    whole (``decode_error`` with the first bad frame): a memory from half a clip would
+    depend on where the damage happens to be.
     """
     from abc_memory.contact.clear_frame import choose_clear_frame
     from abc_memory.contact.events import find_events
@@ -458,7 +460,6 @@ def build_clip(
         reason = "detections_missing" if missing else "unreadable_detections"
         return result(uri, shash, [], [_reject(uri, shash, category, "detections", reason, None, str(exc))],
                       n_frames=len(frames))
-    h, w = frames[0].shape[:2]
     beyond = [f for f in dets if f >= len(frames)]
     if beyond:
         rej = _reject(uri, shash, category, "detections", "detections_beyond_clip", min(beyond),
@@ -555,10 +556,7 @@ def commit_clip(store, result: ClipResult):
 
 # ----------------------------------------------------------------------------- many clips
 def _built_keys(store) -> set[tuple[str, str, str]]:
-    try:
-        t = store.sql("SELECT DISTINCT source_uri, source_hash, config_hash FROM sources")
-    except Exception:  # an empty store may have no sources view yet
-        return set()
+    t = store.sql("SELECT DISTINCT source_uri, source_hash, config_hash FROM sources")
     return set(zip(t.column(0).to_pylist(), t.column(1).to_pylist(), t.column(2).to_pylist()))
 
 

@@ -83,6 +83,19 @@ def main(argv=None) -> int:
     report_dir = out / "affordance"
     write_report(res, ds, report_dir, title="Affordance benchmark (synthetic, weight-free defaults)")
 
+    # one query picture per category (the first scene of each), to look at
+    from runtime.query_cli import render_answer
+
+    pics = report_dir / "queries"
+    pics.mkdir(parents=True, exist_ok=True)
+    firsts = {}
+    for smp in ds.samples:
+        firsts.setdefault(smp.category, smp)
+    for cat, smp in firsts.items():
+        rgb, _, box = smp.load()
+        ans = query.query(rgb, box=box, category=cat, return_maps=True)
+        render_answer(rgb, ans, store, pics / f"{cat}.png")
+
     main_m = res["main_method"]
     s = res["summary"]
 
@@ -181,7 +194,8 @@ def markdown(r: dict) -> str:
         rows.append(f"- {g}: chosen {f(d['sr_chosen'])}, best retrieved {f(d['sr_any_retrieved'])}, "
                     f"mean retrieved {f(d['sr_mean_retrieved'])}, first {f(d['sr_first_retrieved'])}, "
                     f"own category {f(d['chosen_same_category'])}")
-    rows += ["", "Full report with per-category tables and plots: [affordance/report.md](affordance/report.md)", ""]
+    rows += ["", "Full report with per-category tables and plots: [affordance/report.md](affordance/report.md); "
+             "one query picture per category in `affordance/queries/`.", ""]
     return "\n".join(rows)
 
 

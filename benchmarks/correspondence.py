@@ -25,6 +25,7 @@ trivial ``relative-position`` baseline (the same fraction of the crop box) and
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from dataclasses import replace
@@ -69,6 +70,33 @@ def methods():
     out["relative-position"] = relative_position
     out["crop-centre"] = crop_centre
     return out
+
+
+def speed(n: int = 20) -> dict:
+    """ms per map: 8 variants vs 1 (the cost of the variants), and a second map
+    onto the same target (a query's k memories; the target's descriptors are kept)."""
+    b8 = get_backend("default")
+    b1 = get_backend("default", config=replace(DefaultConfig(), variants=("rot0",)))
+    t8, t1, tc = [], [], []
+    for i in range(n):
+        src = render_object(("mug", "pan", "knife", "hammer")[i % 4], seed=9000 + i)
+        other = render_object(("mug", "pan", "knife", "hammer")[(i + 1) % 4], seed=9500 + i)
+        pts = points_near(src.contact, 5, 4.0, seed=i, shape=src.rgb.shape)
+        for b, out in ((b1, t1), (b8, t8)):
+            tgt = np.ascontiguousarray(other.rgb[:, ::-1]) if b is b8 else other.rgb  # a new target each time
+            t0 = time.perf_counter()
+            b.map_points(src.rgb, pts, tgt)
+            out.append(1000 * (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        b8.map_points(src.rgb, pts, np.ascontiguousarray(other.rgb[:, ::-1]))  # same target again
+        tc.append(1000 * (time.perf_counter() - t0))
+    return {
+        "ms_per_map_8_variants_p50": pct(t8, 50),
+        "ms_per_map_1_variant_p50": pct(t1, 50),
+        "ms_per_map_8_variants_cached_target_p50": pct(tc, 50),
+        "ratio_8_to_1_variants": pct(t8, 50) / pct(t1, 50),
+        "load_average_1min": os.getloadavg()[0],
+    }
 
 
 def warp_task(n_pairs: int, meths, times):
@@ -135,6 +163,7 @@ def main(argv=None) -> int:
     n = 8 if args.quick else args.pairs
     meths = methods()
     times: list[float] = []
+    sp = speed(8 if args.quick else 20)
     warp = warp_task(n, meths, times)
     cross = cross_task(n, meths)
     payload = {
@@ -145,13 +174,21 @@ def main(argv=None) -> int:
         "cross": cross,
         "default_ms_per_map_p50": pct([t * 1000 for t in times], 50),
         "default_ms_per_map_p90": pct([t * 1000 for t in times], 90),
+        "speed": sp,
     }
     lines = [
         "# Correspondence benchmark (synthetic crops)",
         "",
         f"Machine: {payload['machine']}; {n} pairs per task; backend `{payload['backend_id']}`.",
-        f"Default backend, 5 points x 8 variants: p50 {payload['default_ms_per_map_p50']:.1f} ms, "
-        f"p90 {payload['default_ms_per_map_p90']:.1f} ms per map.",
+        "",
+        "## Speed (5 points per map; same run, so compare the ratios)",
+        "",
+        f"- 8 variants: p50 {sp['ms_per_map_8_variants_p50']:.1f} ms per map; 1 variant (rot0): "
+        f"{sp['ms_per_map_1_variant_p50']:.1f} ms; ratio {sp['ratio_8_to_1_variants']:.2f}",
+        f"- 8 variants, target already described (a query's 2nd..k-th memory): "
+        f"{sp['ms_per_map_8_variants_cached_target_p50']:.1f} ms",
+        f"- 1-min load average during the run: {sp['load_average_1min']:.1f} on {os.cpu_count()} CPUs "
+        "(other jobs shared the machine; absolute times are inflated by it)",
         "",
         "## Warped pairs (same crop, rotation/scale/flip): error / target long side",
         "",

@@ -264,6 +264,23 @@ def render_md(r: dict) -> str:
     for det, d in r["detectors"].items():
         rej = ", ".join(f"{k} x{v}" for k, v in d["rejects"].items()) or "none"
         lines.append(f"- {det}: {rej}")
+    lines += ["", "## Notes", "",
+              "- Scoring is strict: a record counts as a hit only when its mean point lies inside the ground-truth "
+              "affordance mask of F_c (no tolerance). Misses on thin parts (wine-glass stem, mug-handle root) are "
+              "often 1-3 px off the mask.",
+              "- `drawer`, `door_handle`: the synthetic ground truth marks the cabinet / door-frame rim as the "
+              "affordance, not the handle (checked by eye on the masks); the records' points sit on the handle, "
+              "so these categories score 0 whatever the pipeline does. Reported to the synth owner.",
+              "- `cup`: a side grip seen from above puts the fingers over the cup's opening in the image, and the "
+              "ground truth excludes the opening; the mean of the skin pixels lands there (a 2-D limit of the "
+              "paper's method).",
+              "- `builtin` figures measure the built-in detector (late contact onset, loose object boxes), not "
+              "the extraction: with the same clips and ground-truth boxes the extraction scores the rows above.",
+              "- Throughput: `ratio` = build time / plain decode time of the same clip, same run; both include "
+              "opening the container; the build adds hashing, detections, features on the chain frames only, "
+              "the crop PNG and the embedding.",
+              "- Contact sheets (jsonl detections; red: the 5 points, green: their mean): "
+              "`benchmarks/results/extraction_sheets/*.png` (copied from `--sheets` output in the work folder)."]
     lines += ["", "## By category (hit_rate / yield)", "", "| category | " + " | ".join(r["detectors"]) + " |",
               "| --- |" + " --- |" * len(r["detectors"])]
     for cat in r["categories"]:

@@ -9,7 +9,8 @@ Why it is shaped like this:
   detections file's), the build config hash, the code version
   (``PIPELINE_VERSION``), the encoder id, the detector and the category
   (:func:`video_cache_key`). Results persist in ``<store>/.prefect-results``, so
-  the cache belongs to the store: a second run over the same inbox runs no task,
+  the cache belongs to the store: in a second run over the same inbox every task
+  run ends `Cached` without running its body,
   a changed video always runs.
 * **Commit when the task ends**: a task builds one video and commits its records,
   rejects and source row in one store transaction (``commit_clip``). A run killed
@@ -197,27 +198,29 @@ def load_encoder(name: str, path: str | None = None):
 
 # ---------------------------------------------------------------- the task
 def _already_built(store, source_hash: str, category: str, cfg_hash: str, detector: str) -> dict | None:
-    """The store's own record of this exact build (sources table), if a previous run committed it."""
+    """The store's own record of this exact build, if a previous run committed it (e.g. before a kill).
+
+    The sources table names content, category, config and code version but not the
+    detector; the records do. So only a build that stored records made by this
+    detector counts: a video that gave no records is built again (cheap, and
+    correct when the detector changed), which adds a second sources row, never a
+    duplicate record.
+    """
     from abc_memory import PIPELINE_VERSION
     from abc_memory.build import detector_id
 
-    t = store.sql(
+    rows = store.sql(
         "SELECT records, events, rejected FROM sources WHERE source_hash = ? AND category = ? "
-        "AND config_hash = ? AND pipeline_version = ? ORDER BY created_at DESC LIMIT 1",
+        "AND config_hash = ? AND pipeline_version = ? AND records > 0 ORDER BY created_at DESC LIMIT 1",
         [source_hash, category, cfg_hash, PIPELINE_VERSION],
     ).to_pylist()
-    if not t:
+    if not rows:
         return None
-    row = t[0]
-    if row["records"]:
-        # the sources table does not name the detector; the records do
-        n = store.sql(
-            "SELECT count(*) AS n FROM memory WHERE source_hash = ? AND category = ? AND detector = ?",
-            [source_hash, category, detector_id(detector)],
-        ).to_pylist()[0]["n"]
-        if not n:
-            return None
-    return row
+    n = store.sql(
+        "SELECT count(*) AS n FROM memory WHERE source_hash = ? AND category = ? AND detector = ?",
+        [source_hash, category, detector_id(detector)],
+    ).to_pylist()[0]["n"]
+    return rows[0] if n else None
 
 
 def _reject_reasons(rejects: list[dict]) -> dict[str, int]:

@@ -70,9 +70,21 @@ def register(subparsers) -> None:
     flows.set_defaults(func=lambda args: (flows.print_help(), 0)[1])
 
 
+# A one-off run with no PREFECT_API_URL starts Prefect's ephemeral API; on a busy machine that takes a while.
+EPHEMERAL_STARTUP_TIMEOUT_S = "90"
+
+
+def _prefect_env() -> None:
+    """Settings Prefect reads when it is first imported (so: before any handler imports it)."""
+    import os
+
+    os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", EPHEMERAL_STARTUP_TIMEOUT_S)
+
+
 def _options(args) -> dict:
     from abc_memory.errors import UserError
 
+    _prefect_env()
     if args.workers < 1:
         raise UserError(f"--workers must be at least 1, got {args.workers}")
     if args.retries < 0:
@@ -120,7 +132,7 @@ def _print_result(result: dict, as_json: bool) -> int:
         table.add_column(c, justify="left" if c == "category" else "right")
     for row in result["categories"]:
         table.add_row(*[str(row.get(c, "")) for c in cols])
-    console = Console()
+    console = Console(width=max(Console().width, 120))  # ten columns: do not squeeze them into 80
     console.print(table)
     for v in result["videos"]:
         if v["status"] == "failed":
@@ -132,7 +144,13 @@ def _print_result(result: dict, as_json: bool) -> int:
 def _call_flow(flow_fn, **params) -> dict:
     from abc_memory.errors import UserError
 
-    state = flow_fn(**params, return_state=True)
+    try:
+        state = flow_fn(**params, return_state=True)
+    except RuntimeError as exc:
+        if "ephemeral" in str(exc).lower():
+            raise UserError(f"{exc} Start one with `prefect server start` and set "
+                            "PREFECT_API_URL=http://127.0.0.1:4200/api") from None
+        raise
     if state.is_failed() or state.is_crashed():
         exc = state.result(raise_on_failure=False)
         if isinstance(exc, UserError):
@@ -166,9 +184,12 @@ def cmd_add_category(args) -> int:
 
 
 def cmd_serve(args) -> int:
+    from abc_memory.errors import UserError
     from flows.schedule import schedule_kwargs, serve_inbox
 
     opts = _options(args)
+    if opts.pop("rebuild"):
+        raise UserError("--rebuild would rebuild the whole inbox on every scheduled run; use `flows run --rebuild`")
     schedule_kwargs(args.cron, args.interval)
     _preflight(args.store, opts)
     serve_inbox(args.inbox, args.store, cron=args.cron, interval=args.interval, name=args.name,

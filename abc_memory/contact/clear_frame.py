@@ -185,5 +185,9 @@ def choose_clear_frame(
             f"object tracked in {len(track)} frame(s) of window [{lo}, {hi}]: "
             f"{cut} cut by the border, {occluded} with a hand over it or over the contact region",
         )
-    score, _, neg_t, box = max(pool, key=lambda c: c[:3])
+    top = max(c[0] for c in pool)
+    # Among the frames nearly as sharp as the sharpest, the one nearest F_j: a shorter chain
+    # drifts less and sees less parallax of points above the table plane.
+    near = [c for c in pool if c[0] >= (1.0 - config.sharpness_tolerance) * top]
+    score, _, neg_t, box = max(near, key=lambda c: (c[1], c[2]) if config.sharpness_tolerance > 0 else c[:3])
     return ClearFrame(-neg_t, box, score, len(pool))

@@ -52,7 +52,7 @@ class SkinConfig:
     # Fewest skin pixels in the contact region before the fallbacks start.
     min_skin_pixels: int = 8
     # Number of contact points m sampled from the skin pixels (paper: not given).
-    n_contact_points: int = 20
+    n_contact_points: int = 400
     # No (or too few) skin pixels: grow the region by this many px, then centre or reject.
     fallback: str = "dilate_then_centre"
     dilate_px: int = 6
@@ -82,6 +82,9 @@ class ClearFrameConfig:
     # by this fraction) must be free of hands in F_c. For objects larger than a hand (doors,
     # drawers), when no frame has the whole box free, a free contact region suffices.
     contact_region_grow: float = 0.25
+    # Not in the paper (which takes the sharpest): among frames at least (1 - this) times as sharp as
+    # the sharpest, take the one nearest F_j. 0 = the paper's rule.
+    sharpness_tolerance: float = 0.0
     # Object tracking from F_j outwards: least IoU with the previous box; frames a track may miss.
     track_min_iou: float = 0.3
     track_max_gap: int = 3

@@ -20,7 +20,10 @@ Layout of ``OUT/<category>/<clip_id>/`` (the contract other parts read):
   :func:`abc_memory.synth.gt.load_clip_gt`.
 
 Boxes are ``[x1, y1, x2, y2]`` in continuous pixel coordinates of the mask they
-come from: ``x1`` = first column, ``x2`` = last column + 1.
+come from: ``x1`` = first column, ``x2`` = last column + 1. ``object_box`` is the
+visible object (what the detections carry); ``object_box_amodal`` also covers
+what the hand hides (from a second render without the hand).
+``object_visible_fraction`` = visible / unoccluded object pixels.
 """
 
 from __future__ import annotations
@@ -86,6 +89,11 @@ class ClipConfig:
     hover_out_m: float = 0.08
     hover_up_m: float = 0.02
     drift_fraction: float = 0.12
+    shoulder_right_m: float = 0.2
+    shoulder_down_m: float = 0.45
+    shoulder_back_m: float = 0.1
+    start_fraction: float = 1.0
+    side_approach_deg: float = 40.0
     texture_px: int = 2048
     min_hand_pixels: int = 30
     occlusion_min_fraction: float = 0.01
@@ -94,6 +102,14 @@ class ClipConfig:
     light_specular: tuple[float, float] = (0.05, 0.3)
     hand: HandConfig = field(default_factory=HandConfig)
     realism: RealismConfig = field(default_factory=RealismConfig)
+
+    def __post_init__(self) -> None:
+        if self.width < 16 or self.height < 16 or self.fps <= 0 or self.duration_s <= 0:
+            raise ValueError(f"clip size/fps/duration must be positive, got {self.width}x{self.height} "
+                             f"{self.fps} fps {self.duration_s} s")
+        marks = (self.hover_at, self.reach_at, self.grasp_at, self.closed_at, self.move_start, self.move_end)
+        if not all(0 < a < b <= 1 for a, b in zip(marks, marks[1:])):
+            raise ValueError(f"clip timeline fractions must increase within (0, 1], got {marks}")
 
     @property
     def n_frames(self) -> int:
@@ -228,13 +244,13 @@ def _place_target(spec: O.ObjectSpec, side_sign: float, rng) -> np.ndarray:
 
 
 def _extent(spec: O.ObjectSpec) -> float:
-    """Half the diagonal of the object's bounds (the door of a door handle counts: it frames the view)."""
-    roles = ("object", "support") if spec.category == "door_handle" else ("object",)
-    lo, hi = spec.aabb(roles)
+    """Half the diagonal of the object's bounds (a door handle's door does not count: the handle is the object)."""
+    lo, hi = spec.aabb(("object",))
     return float(np.linalg.norm(hi - lo)) / 2
 
 
-def _grasp_frame(spec, obj_pose, mode_dir, side_sign, hand, hcfg):
+def _grasp_frame(spec, obj_pose, mode_dir, side_sign, hand, hcfg, side_deg: float = 40.0):
+    """Palm pose that holds the spec's grasp bar, and the finger angles closed on it."""
     g = spec.grasp
     R_o = obj_pose[:3, :3]
     c_w = obj_pose[:3, :3] @ np.array(g["center"]) + obj_pose[:3, 3]
@@ -250,7 +266,7 @@ def _grasp_frame(spec, obj_pose, mode_dir, side_sign, hand, hcfg):
         elif "approach" in g:
             n = R_o @ np.array(g["approach"], float)
         else:
-            n = _rz(side_sign * math.radians(40)) @ d
+            n = _rz(side_sign * math.radians(side_deg)) @ d
         n = n - a_w * np.dot(n, a_w)
         n /= np.linalg.norm(n)
         x = np.cross(a_w, n)
@@ -312,11 +328,12 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
                 break
 
     # hand path
-    shoulder = eye0 + cam_right * 0.2 * s - np.array([0, 0, 0.45])
+    shoulder = (eye0 + cam_right * config.shoulder_right_m * s - np.array([0, 0, config.shoulder_down_m])
+                - base_cam[:3, 2] * np.array([1.0, 1.0, 0.0]) * config.shoulder_back_m)
     d = c_w - shoulder
     d[2] = 0
     d /= np.linalg.norm(d)
-    palm_g, closed = _grasp_frame(spec, obj_pose, d, s, hand, config.hand)
+    palm_g, closed = _grasp_frame(spec, obj_pose, d, s, hand, config.hand, config.side_approach_deg)
     Rg, pg = palm_g[:3, :3], palm_g[:3, 3]
     xg = Rg[:, 0]
     out = cam_right * s
@@ -324,9 +341,12 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
     fwd /= np.linalg.norm(fwd)
     # hover nearer the viewer (lower in the image) and out to the hand's side, not higher: from a head-mounted
     # camera looking down, "higher" projects back onto the object
-    p_hover = pg - fwd * config.hover_back_m + out * config.hover_out_m + np.array([0, 0, config.hover_up_m])
+    if spec.grasp["mode"] == "front":  # a drawer or door faces the viewer: wait below and beside the handle
+        p_hover = pg - fwd * config.hover_back_m * 0.5 + out * config.hover_out_m - np.array([0, 0, 0.1])
+    else:
+        p_hover = pg - fwd * config.hover_back_m + out * config.hover_out_m + np.array([0, 0, config.hover_up_m])
     p_drift = p_hover + (pg - p_hover) * config.drift_fraction
-    p_start = p_hover + 0.9 * (shoulder - p_hover) + out * 0.05
+    p_start = p_hover + config.start_fraction * (shoulder - p_hover) + out * 0.05
     R_start = _rot((0, 0, 1), s * 0.5) @ _rot(cam_right, 0.3) @ Rg
     R_hover = _rot((0, 0, 1), s * 0.2) @ Rg
 
@@ -418,7 +438,7 @@ def apply_realism(rgb: np.ndarray, t: int, rng: np.random.Generator, state: dict
     """Motion blur (some frames), exposure drift and jitter, gamma, sensor noise. Returns uint8 RGB."""
     import cv2
 
-    img = rgb.astype(np.float32)
+    img = rgb
     if t in state["blurred"]:
         L, ang = state["blurred"][t]
         k = np.zeros((L, L), np.float32)
@@ -427,8 +447,10 @@ def apply_realism(rgb: np.ndarray, t: int, rng: np.random.Generator, state: dict
             u = i - c
             k[int(round(c + u * math.sin(ang))), int(round(c + u * math.cos(ang)))] = 1.0
         img = cv2.filter2D(img, -1, k / k.sum(), borderType=cv2.BORDER_REFLECT)
-    gain = state["gain"][t]
-    img = 255.0 * np.power(np.clip(img * gain / 255.0, 0, 1), state["gamma"])
+    # exposure gain and gamma as one lookup table, then additive sensor noise
+    lut = 255.0 * np.power(np.clip(np.arange(256, dtype=np.float64) * state["gain"][t] / 255.0, 0, 1),
+                           state["gamma"])
+    img = cv2.LUT(img, np.clip(lut + 0.5, 0, 255).astype(np.uint8)).astype(np.float32)
     img += rng.standard_normal(img.shape, dtype=np.float32) * state["sigma"]
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
@@ -485,15 +507,23 @@ class _World:
         self.hand_model = plan.hand
         self.hand = build_hand(self.hand_model, self.cid)
         self.hand_links = np.array(self.hand_model.hand_links)
+        self._hidden = False
         self.kw = kw
         intr = config.intrinsics()
         self.proj = projection_matrix(intr["fx"], intr["fy"], intr["cx"], intr["cy"], config.width, config.height,
                                       config.near, config.far)
 
     def pose(self, plan: ClipPlan, t: int, hide_hand: bool = False) -> None:
+        """Pose frame ``t``; ``hide_hand`` also moves table and wall away (they never hide the object,
+        and without them the extra occlusion render costs a fraction of a full one)."""
         p = self.p
+        far = [0, 0, -50] if hide_hand else [0, 0, 0]
+        if hide_hand or self._hidden:
+            p.resetBasePositionAndOrientation(self.table, far, [0, 0, 0, 1], **self.kw)
+            p.resetBasePositionAndOrientation(self.wall, far, [0, 0, 0, 1], **self.kw)
+            self._hidden = hide_hand
         if hide_hand:
-            p.resetBasePositionAndOrientation(self.hand, [0, 0, -50], [0, 0, 0, 1], **self.kw)
+            p.resetBasePositionAndOrientation(self.hand, far, [0, 0, 0, 1], **self.kw)
         else:
             pose_hand(self.hand, self.cid, plan.palm_poses[t], plan.closed * plan.closure[t])
         T = plan.obj_poses[t]
@@ -575,15 +605,16 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
                 hbox = mask_box(hand) if int(hand.sum()) >= config.min_hand_pixels else None
                 obox = mask_box(obj)
                 vis_px = int(obj.sum())
-                frac, occl = 1.0, False
-                if hbox is not None and obox is not None and _overlap(hbox, obox, 4):
+                frac, occl, amodal = 1.0, False, obox
+                if hbox is not None and (obox is None or _overlap(hbox, obox, 4)):
+                    # render again without the hand: what of the object does the hand hide?
                     world.pose(plan, t, hide_hand=True)
                     _, segm2 = world.render(plan.cams[t], config, plan.light)
-                    full = int(world.masks(segm2)[0].sum())
-                    frac = vis_px / full if full else 1.0
+                    full_mask = world.masks(segm2)[0]
+                    full = int(full_mask.sum())
+                    amodal = mask_box(full_mask)
+                    frac = vis_px / full if full else 0.0
                     occl = (full - vis_px) > config.occlusion_min_fraction * full
-                elif hbox is not None and obox is None:
-                    frac, occl = 0.0, True
                 truncated = obox is not None and (obox[0] <= 0 or obox[1] <= 0 or obox[2] >= W or obox[3] >= H)
                 masks["object"][t], masks["affordance"][t], masks["hand"][t] = obj, aff, hand
                 cstate = state if t >= plan.contact_frame else "no_contact"
@@ -599,6 +630,7 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
                     "hand_occludes_object": bool(occl),
                     "object_truncated": bool(truncated),
                     "affordance_box": mask_box(aff),
+                    "object_box_amodal": amodal,
                     "cam_to_world": [[round(float(v), 6) for v in row] for row in cam],
                     "object_position": [round(float(v), 6) for v in To[:3, 3]],
                     "object_orientation": [round(v, 6) for v in O.matrix_to_quat(To[:3, :3])],

@@ -17,8 +17,6 @@ def register(subparsers) -> None:
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--max-request-mb", type=float, default=20.0, help="largest request body accepted (MB)")
     p.add_argument("--max-image-side", type=int, default=4096, help="largest image width/height accepted (px)")
-    p.add_argument("--workers", type=int, default=1, help="uvicorn worker threads for sync endpoints are shared; "
-                   "processes > 1 each load the store")
     p.add_argument("--log-level", default="info", choices=["critical", "error", "warning", "info", "debug"])
     p.set_defaults(func=_run)
 
@@ -39,7 +37,5 @@ def _run(args: argparse.Namespace) -> int:
 
     store = MemoryStore.open(args.store, readonly=True)
     cfg = ApiConfig(max_request_bytes=int(args.max_request_mb * 1024 * 1024), max_image_side=args.max_image_side)
-    if args.workers != 1:
-        raise UserError("--workers > 1 is not supported in-process; run several servers behind a proxy instead")
     uvicorn.run(create_app(store, config=cfg), host=args.host, port=args.port, log_level=args.log_level)
     return 0

@@ -103,6 +103,8 @@ class DefaultConfig:
     max_fg_frac: float = 0.97
     mask_soft_sigma: float = 1.0
     subpixel: bool = True  # parabolic refinement of each argmax
+    target_stride: int = 2  # coarse search: target descriptors every this many working px
+    refine: bool = True  # then a full-resolution search around each coarse peak
     variants: tuple[str, ...] = VARIANT_NAMES  # source orientations tried (the paper: all 8)
     # Turn both objects' major axes horizontal first. Off by default: then the winning
     # variant names the source's rotation/flip relative to the target's own frame, as
@@ -116,6 +118,8 @@ class DefaultConfig:
     def __post_init__(self):
         if self.work_size < 16:
             raise ValueError(f"DefaultConfig.work_size must be at least 16 px, got {self.work_size}")
+        if self.target_stride < 1:
+            raise ValueError(f"DefaultConfig.target_stride must be at least 1, got {self.target_stride}")
 
     @property
     def tag(self) -> str:
@@ -370,8 +374,8 @@ def _normalise_hist(x: np.ndarray, h: int) -> np.ndarray:
     return x.reshape(shp)
 
 
-def _daisy_dense(layers: list[np.ndarray], index: int, dc: DaisyConfig) -> np.ndarray:
-    """DAISY at every pixel of image ``index`` of the batch: ``[S, S, (1+R*T)*H]``.
+def _daisy_dense(layers: list[np.ndarray], index: int, dc: DaisyConfig, stride: int = 1) -> np.ndarray:
+    """DAISY at every ``stride``-th pixel of image ``index``: ``[S/stride, S/stride, (1+R*T)*H]``.
     Histograms are normalised per layer pixel, then shifted into place."""
     import cv2
 
@@ -386,9 +390,10 @@ def _daisy_dense(layers: list[np.ndarray], index: int, dc: DaisyConfig) -> np.nd
         ).reshape(s + 2 * pad, s + 2 * pad, h)
         for L in layers
     ]
-    out = np.empty((s, s, len(offs) * h), np.float32)
+    g = len(range(0, s, stride))
+    out = np.empty((g, g, len(offs) * h), np.float32)
     for i, (dx, dy, q) in enumerate(offs):
-        out[..., i * h:(i + 1) * h] = padded[q][pad + dy:pad + dy + s, pad + dx:pad + dx + s]
+        out[..., i * h:(i + 1) * h] = padded[q][pad + dy:pad + dy + s:stride, pad + dx:pad + dx + s:stride]
     return out
 
 
@@ -496,8 +501,8 @@ class _ObjectFrame:
         fg = np.stack([m, 1.0 - m], axis=-1)
         return [thin, position, fg, f[..., 4:7]]
 
-    def dense(self) -> list[np.ndarray]:
-        return self._embed(self.fields)
+    def dense(self, stride: int = 1) -> list[np.ndarray]:
+        return self._embed(self.fields[::stride, ::stride])
 
     def at(self, xy: np.ndarray, variant: str = "rot0") -> list[np.ndarray]:
         """Blocks at points ``xy`` of variant ``variant`` (points in the variant's
@@ -539,9 +544,11 @@ class DefaultBackend:
         grey = cv2.cvtColor(tp.rgb, cv2.COLOR_RGB2GRAY)[None].astype(np.float32) / 255.0
         app = _daisy_layers(grey, cfg.appearance, cfg.pre_blur_sigma)
         shp = _daisy_layers(tp.mask[None].astype(np.float32), cfg.shape, 0.0)
-        blocks = [_daisy_dense(app, 0, cfg.appearance), _daisy_dense(shp, 0, cfg.shape)]
-        tdesc = self._assemble(blocks + _ObjectFrame(tp.rgb, tp.mask, cfg).dense())  # [S, S, D]
-        out = (tp, tdesc.reshape(cfg.work_size * cfg.work_size, -1))
+        st = cfg.target_stride
+        blocks = [_daisy_dense(app, 0, cfg.appearance, st), _daisy_dense(shp, 0, cfg.shape, st)]
+        frame = _ObjectFrame(tp.rgb, tp.mask, cfg)
+        tdesc = self._assemble(blocks + frame.dense(st))  # [G, G, D]
+        out = (tp, tdesc.reshape(-1, tdesc.shape[-1]), (app, shp, frame))
         self._target_cache = (key, out)
         return out
 
@@ -568,7 +575,7 @@ class DefaultBackend:
         pts = check_points(source_points, src, "source points")
 
         sp = _prepare(src, cfg, keep_points=pts)
-        tp, tflat = self._target(tgt)
+        tp, tflat, (t_app, t_shp, t_frame) = self._target(tgt)
         s = cfg.work_size
         wpts = sp.to_work(pts)
         names = tuple(cfg.variants)
@@ -592,10 +599,12 @@ class DefaultBackend:
             sdesc.append(self._assemble(blocks))
         sdesc = np.stack(sdesc)  # [V, N, D]
         n_pts = len(pts)
-        sims = (sdesc.reshape(-1, sdesc.shape[-1]) @ tflat.T).reshape(len(names), n_pts, s, s)
+        st = cfg.target_stride
+        g = len(range(0, s, st))  # target descriptors sit on a g x g grid of working px 0, st, 2 st, ...
+        sims = (sdesc.reshape(-1, sdesc.shape[-1]) @ tflat.T).reshape(len(names), n_pts, g, g)
 
         # Only working pixels that come from inside the target are valid answers.
-        valid = tp.valid
+        valid = tp.valid[::st, ::st]
         flat = np.where(valid[None, None], sims, -np.inf).reshape(len(names), n_pts, -1)
         best = flat.max(axis=-1)  # [V, N]
         scores = {n: float(best[i].mean()) for i, n in enumerate(names)}
@@ -603,15 +612,32 @@ class DefaultBackend:
         vi = names.index(win)
 
         wout = np.empty((n_pts, 2), np.float64)
+        r = st if cfg.refine and st > 1 else 0
+        window = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1)), axis=-1).reshape(-1, 2)
         for j in range(n_pts):
-            m = sims[vi, j]
             k = int(np.argmax(flat[vi, j]))
-            yy, xx = divmod(k, s)
+            yy, xx = divmod(k, g)
+            if r:
+                # Full-resolution search in the (2 st + 1)^2 working px around the coarse peak.
+                cand = (np.array([xx * st, yy * st]) + window).astype(np.float32)
+                inside = np.all((cand >= 0) & (cand <= s - 1), axis=1)
+                inside &= tp.valid[cand[:, 1].astype(int).clip(0, s - 1), cand[:, 0].astype(int).clip(0, s - 1)]
+                d = self._assemble([_daisy_sparse(t_app, 0, cfg.appearance, cand),
+                                    _daisy_sparse(t_shp, 0, cfg.shape, cand)] + t_frame.at(cand))
+                m = np.where(inside, d @ sdesc[vi, j], -np.inf).reshape(2 * r + 1, 2 * r + 1)
+                base = (xx * st - r, yy * st - r)
+            else:
+                m, base = sims[vi, j], (0, 0)
+            ly, lx = divmod(int(np.argmax(m)), m.shape[1])
             dx = dy = 0.0
             if cfg.subpixel:
-                dx = _parabola(m[yy, xx - 1] if xx > 0 else None, m[yy, xx], m[yy, xx + 1] if xx + 1 < s else None)
-                dy = _parabola(m[yy - 1, xx] if yy > 0 else None, m[yy, xx], m[yy + 1, xx] if yy + 1 < s else None)
-            wout[j] = (xx + dx, yy + dy)
+                def at(y, x, _m=m):
+                    ok = 0 <= y < _m.shape[0] and 0 <= x < _m.shape[1] and np.isfinite(_m[y, x])
+                    return _m[y, x] if ok else None
+                dx = _parabola(at(ly, lx - 1), m[ly, lx], at(ly, lx + 1))
+                dy = _parabola(at(ly - 1, lx), m[ly, lx], at(ly + 1, lx))
+            step = 1 if r or st == 1 else st
+            wout[j] = (base[0] + (lx + dx) * step, base[1] + (ly + dy) * step)
         out = tp.to_orig(wout)
         out[:, 0] = np.clip(out[:, 0], 0, tp.orig_size[0] - 1)
         out[:, 1] = np.clip(out[:, 1], 0, tp.orig_size[1] - 1)
@@ -620,7 +646,7 @@ class DefaultBackend:
         if return_maps:
             w0, h0 = tp.orig_size
             maps = np.stack(
-                [cv2.warpAffine(np.ascontiguousarray(sims[vi, j]), tp.affine, (w0, h0),
+                [cv2.warpAffine(np.ascontiguousarray(sims[vi, j]), tp.affine / st, (w0, h0),
                                 flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
                  for j in range(n_pts)]
             ).astype(np.float32)

@@ -61,6 +61,8 @@ class SamplerConfig:
     # horizontally from this many directions around the vertical (0 = off)
     vertical_yaws: int = 8
     vertical_tilts_deg: tuple[float, ...] = (0.0, 45.0)  # those approaches also tilted this much downwards
+    # ... only for seeds this high above the table (lower, the palm would hit it anyway)
+    vertical_min_height: float = 0.04
     approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     focus_fraction: float = 0.7  # share of seeds drawn near p* (the rest uniformly)
     focus_radius: float = 0.03
@@ -385,6 +387,8 @@ def sample_antipodal(
                 vr.append(np.stack([x, y, np.cross(x, y)], axis=1))
         vr = np.array(vr)
         useeds = np.array(sorted(set(owners.tolist())), int)
+        if cfg.table_z is not None:
+            useeds = useeds[pts[useeds] @ up - cfg.table_z >= cfg.vertical_min_height]
         rots = np.concatenate([rots, np.tile(vr, (len(useeds), 1, 1))])
         centres = np.concatenate([centres, np.repeat(pts[useeds], len(vr), axis=0)])
         kinds = np.concatenate([kinds, np.ones(len(useeds) * len(vr), int)])

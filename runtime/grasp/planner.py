@@ -37,6 +37,7 @@ class GraspConfig:
     gripper: GripperConfig = GripperConfig()
     scene_stride: int = 2  # every n-th pixel of the whole view feeds the collision check
     scene_radius: float = 0.2  # ... within this distance of the object cloud's centre
+    transfer_clearance: float = 0.10  # the move to the pre-grasp passes this far above the observed scene
     scene_window: float = 0.75  # ... in a pixel window this many object sizes around the object
 
 
@@ -123,6 +124,9 @@ class GraspPlanner:
             sel = select_grasp(grasps, p_star, scene_pts, self._kin() if select_cfg.check_ik else None, up,
                                select_cfg, cfg.gripper)
         t3 = time.perf_counter()
+        if sel.grasp is not None and world and scene_pts is not None and len(scene_pts):
+            # the arm's transfer height: above everything observed near the object
+            sel.grasp.info["clear_z"] = float(scene_pts[:, 2].max() + cfg.transfer_clearance)
         return GraspPlan(
             grasp=sel.grasp,
             contact_2d=(float(point_2d[0]), float(point_2d[1])),

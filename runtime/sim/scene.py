@@ -261,6 +261,8 @@ class GraspScene:
         aff0 = self._affordance_position()
 
         hover = pre + np.array([0.0, 0.0, cfg.hover_height])
+        if "clear_z" in grasp.info:  # the planner saw taller things nearby (a door, a cabinet)
+            hover[2] = max(hover[2], float(grasp.info["clear_z"]))
         q_hover, _, _ = robot.ik(hover, rot)
         q_pre, e_pre, r_pre = robot.ik(pre, rot, rest=q_hover)
         if e_pre > cfg.panda.ik_pos_tol or r_pre > cfg.panda.ik_rot_tol:

@@ -30,6 +30,7 @@ def grasp_body(scene, **extra):
         "cam_to_world": cam["cam_to_world"],
         "box": scene.box,
         "category": "hammer",
+        "k": 1,
     }
     body.update(extra)
     return body
@@ -69,7 +70,7 @@ def test_affordance_json_and_multipart(client, tool_scene):
     assert r2.json()["point"] == a["point"]
     # a mask instead of a box
     mask = (tool_scene.object_mask * 255).astype(np.uint8)
-    r3 = client.post("/v1/affordance", json={"image": b64_png(tool_scene.rgb), "mask": b64_png(mask)})
+    r3 = client.post("/v1/affordance", json={"image": b64_png(tool_scene.rgb), "mask": b64_png(mask), "k": 1})
     assert r3.status_code == 200 and r3.json()["seen"] is False
 
 

@@ -156,3 +156,14 @@ def test_target_cache_never_mixes_targets(mug):
     got = [shared.map_points(mug.rgb, pts, t).target_points for t in (a, b, a)]
     fresh = [get_backend("default").map_points(mug.rgb, pts, t).target_points for t in (a, b)]
     assert np.array_equal(got[0], fresh[0]) and np.array_equal(got[1], fresh[1]) and np.array_equal(got[2], fresh[0])
+
+
+def test_featureless_and_tiny_crops_still_give_an_answer(backend):
+    flat = np.full((30, 50, 3), 128, np.uint8)
+    res = backend.map_points(flat, [[10, 10], [49, 29]], flat)
+    assert res.target_points.shape == (2, 2) and np.all(np.isfinite(res.target_points))
+    assert np.all(res.target_points >= 0) and np.all(res.target_points <= [49, 29])
+    tiny = np.random.default_rng(0).integers(0, 256, (4, 5, 3), dtype=np.uint8)
+    res = backend.map_points(tiny, [[0, 0]], np.ascontiguousarray(np.rot90(tiny)), return_maps=True)
+    assert res.maps.shape == (1, 5, 4)
+    assert (estimate_foreground(flat) > 0.5).mean() > 0.3  # no contrast: a centred ellipse stands in

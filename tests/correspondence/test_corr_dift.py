@@ -15,6 +15,18 @@ from runtime.correspondence.dift import ENV_VAR, DiftConfig
 CFG = DiftConfig(img_size=32, ensemble_size=2)
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_torch_thread():
+    """Tiny models run fastest on one thread; on a shared 2-core machine two
+    threads contend and a map takes ~10x longer."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def backend(tiny_sd_path):
     return get_backend("dift", model_path=tiny_sd_path, config=CFG, device="cpu")

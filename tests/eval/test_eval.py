@@ -185,3 +185,17 @@ def test_cli(tmp_path, monkeypatch, capsys):
 
 def test_user_error_type():
     assert issubclass(InputError, UserError)
+
+
+def test_report_with_no_seen_images(tmp_path):
+    root = tmp_path / "agd"
+    make_foreign_dataset(root, with_boxes=True)
+    fs = fakes.build_fake_store(tmp_path)
+    ds = open_dataset(root)
+    ds.samples = [s for s in ds.samples if s.category == "teapot"]
+    res = evaluate(ds, make_query(fs), EvalConfig(top_k=(1,), main_k=1), progress=False)
+    assert res["summary"]["seen"]["robo-abc k=1"]["n"] == 0 and res["summary"]["seen"]["robo-abc k=1"]["sr"] is None
+    paths = write_report(res, ds, tmp_path / "rep")
+    md = paths["report"].read_text()
+    assert "| seen SR ↑" not in md and "| unseen SR ↑ |" in md  # Table 1: only unseen and overall columns
+    assert "| 1 |" in md and "–" in md

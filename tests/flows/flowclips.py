@@ -13,11 +13,13 @@ import hashlib
 import os
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 # Short clips that still give memories with the exact (JSONL) detections: 21 frames of 456x256.
 CLIP_KW = {"width": 456, "height": 256, "duration_s": 0.7, "texture_px": 256}
 SEED = 0
+STALE_AFTER_S = 3600  # clips of an older generator, unused for this long, are deleted
 
 
 def _key(categories: tuple[str, ...], per_category: int) -> str:
@@ -43,4 +45,7 @@ def synthetic_clips(cache_root: Path, categories: tuple[str, ...], per_category:
             os.rename(tmp, target)
         except OSError:  # another session got there first
             shutil.rmtree(tmp, ignore_errors=True)
+        for old in Path(cache_root).glob("clips-*"):
+            if old != target and time.time() - old.stat().st_mtime > STALE_AFTER_S:
+                shutil.rmtree(old, ignore_errors=True)
     return {c: sorted(p for p in (target / c).iterdir() if p.is_dir()) for c in categories}

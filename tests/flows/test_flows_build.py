@@ -146,27 +146,40 @@ def test_second_run_does_no_work_and_a_changed_video_is_rebuilt(reference, inbox
 
     # without Prefect's cache (deleted), the store's sources table still says every video is done
     shutil.rmtree(store / ".prefect-results")
+    # (a video that gave no memories is built again: the sources table cannot say which detector saw it)
     fourth = build_memory_flow(str(box), str(store), detector=DETECTOR)
-    assert fourth["counts"]["in-store"] == len(fourth["videos"]) and len(calls) == 1
+    had = {v["source_hash"]: v["records"] for v in third["videos"]}
+    assert {v["source_hash"]: v["status"] for v in fourth["videos"]} == {
+        h: "in-store" if n else "built" for h, n in had.items()}
+    assert len(calls) == 1 + sum(1 for n in had.values() if not n)
+    n_calls = len(calls)
     # --rebuild builds everything again and adds nothing (records are content-addressed)
     n = MemoryStore.open(store).count()
     fifth = build_memory_flow(str(box), str(store), detector=DETECTOR, rebuild=True)
-    assert fifth["counts"]["built"] == len(fifth["videos"]) and len(calls) == 1 + len(fifth["videos"])
+    assert fifth["counts"]["built"] == len(fifth["videos"]) and len(calls) == n_calls + len(fifth["videos"])
     assert sum(v["added"] for v in fifth["videos"]) == 0 and MemoryStore.open(store).count() == n
 
 
-def test_same_memory_from_dask_and_process_runners(reference, inbox, tmp_path):
+def _same_memory_as_reference(reference, inbox, store: Path, runner: str) -> None:
     from flows.build_flow import build_memory_flow
 
     ref_store, _ = reference
-    expected = _table(ref_store)
-    for runner in ("dask", "processes"):
-        store = tmp_path / runner
-        result = build_memory_flow(str(inbox), str(store), runner=runner, workers=2, detector=DETECTOR)
-        assert result["counts"]["built"] == len(result["videos"]), (runner, result["counts"])
-        got = _table(store)
-        assert [r["id"] for r in got] == [r["id"] for r in expected], runner
-        assert got == expected, runner
+    result = build_memory_flow(str(inbox), str(store), runner=runner, workers=2, detector=DETECTOR)
+    assert result["counts"]["built"] == len(result["videos"]), (runner, result["videos"])
+    got, expected = _table(store), _table(ref_store)
+    assert [r["id"] for r in got] == [r["id"] for r in expected], runner
+    assert got == expected, runner
+
+
+def test_same_memory_from_dask_local_cluster(reference, inbox, tmp_path):
+    """Dask LocalCluster of 2 worker processes vs the thread runner: same ids, same values."""
+    _same_memory_as_reference(reference, inbox, tmp_path / "dask", "dask")
+
+
+@pytest.mark.slow
+def test_same_memory_from_process_pool(reference, inbox, tmp_path):
+    """Prefect's process pool (slow to start: every worker imports Prefect); also run by benchmarks/flows.py."""
+    _same_memory_as_reference(reference, inbox, tmp_path / "processes", "processes")
 
 
 def test_killed_run_keeps_whole_videos_and_next_run_completes(inbox, prefect_api, tmp_path):
@@ -198,12 +211,18 @@ def test_killed_run_keeps_whole_videos_and_next_run_completes(inbox, prefect_api
     n_videos = sum(len(list((inbox / c).iterdir())) for c in CATEGORIES)
     done, _ = _whole_videos_only(store)
     assert 1 <= done < n_videos
+    from abc_memory.store import MemoryStore
+
+    before = {r["source_hash"]: r["records"] for r in MemoryStore.open(store).sources().to_pylist()}
 
     resumed = build_memory_flow(str(inbox), str(store), detector="builtin")
     counts = resumed["counts"]
     assert counts["failed"] == 0
-    assert counts["built"] == n_videos - done  # finished videos are not built again
-    assert counts["cached"] + counts["in-store"] == done
+    status = {v["source_hash"]: v["status"] for v in resumed["videos"]}
+    for h, records in before.items():  # finished videos with memories are not built again
+        assert status[h] in ("cached", "in-store") or records == 0, (h, status[h])
+    assert [h for h, st in status.items() if st == "built" and before.get(h)] == []
+    assert counts["built"] >= n_videos - done
     _whole_videos_only(store)
 
     uninterrupted = tmp_path / "uninterrupted"

@@ -87,7 +87,8 @@ def test_closed_loop_with_the_query_and_given_candidates(scene_dir, store):
     out2 = pipe.run(scene_dir, candidates=arr)
     assert out2.plan.candidate_source == "graspnet" and out2.plan.counts["candidates"] == 2
     np.testing.assert_allclose(out2.plan.grasp.translation, g.translation, atol=1e-9)
-    assert out2.sim.object_rise == pytest.approx(out.sim.object_rise, abs=1e-9)
+    # the same grasp up to float rounding (the array round trip re-orthonormalises the rotation)
+    assert out2.sim.lift_success and out2.sim.object_rise == pytest.approx(out.sim.object_rise, abs=1e-3)
 
 
 def test_grasp_cli(scene_dir, store, tmp_path, capsys):

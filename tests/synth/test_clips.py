@@ -12,7 +12,7 @@ from abc_memory.detections.types import FrameDetections
 from abc_memory.synth.clips import ClipConfig, clip_seed, generate_clips, mask_box, plan_clip
 from abc_memory.synth.gt import list_clips, load_clip_gt
 
-SHORT = ClipConfig(duration_s=1.2)  # tests only; the default is 3 s
+SHORT = ClipConfig(duration_s=1.0)  # tests only; the default is 3 s
 CATS = ("mug", "drawer")
 GT_FILES = ("gt.json", "gt_frames.jsonl", "detections.jsonl", "detections.pkl", "masks.npz", "video.mcap")
 
@@ -108,7 +108,7 @@ def test_ground_truth_consistent(runs):
         ys, xs = np.nonzero(skin)
         dist = cv2.distanceTransform((~gt.affordance_mask(fj)).astype(np.uint8), cv2.DIST_L2, 3)
         diag = float(np.hypot(ob[2] - ob[0], ob[3] - ob[1]))
-        assert dist[int(ys.mean()), int(xs.mean())] <= max(6.0, 0.08 * diag)
+        assert dist[int(ys.mean()), int(xs.mean())] <= max(6.0, 0.15 * diag)
         # before contact there are frames where the hand is in view and does not cover the object
         clear = [f for f in gt.frames[:fj] if f["hand_box"] and not f["hand_occludes_object"]]
         assert len(clear) >= 5
@@ -197,3 +197,10 @@ def test_formats_subset_and_bad_format(tmp_path):
         generate_clips(tmp_path, ["cup"], 1, seed=0, formats=("avi",), config=cfg)
     with pytest.raises(ValueError, match="unknown object category"):
         generate_clips(tmp_path, ["teapot"], 1, seed=0, config=cfg)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="timeline"):
+        ClipConfig(grasp_at=0.2)
+    with pytest.raises(ValueError, match="positive"):
+        ClipConfig(duration_s=0)

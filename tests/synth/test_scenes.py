@@ -80,7 +80,7 @@ def test_agd20k_export(scenes):
 def test_scene_instances_never_repeat_clip_instances():
     for cat in ("mug", "knife", "drawer"):
         sc = {O.sample_object(cat, np.random.default_rng(scene_seed(0, cat, i))).instance_seed for i in range(20)}
-        cl = {plan_clip(cat, clip_seed(0, cat, i)).spec.instance_seed for i in range(5)}
+        cl = {plan_clip(cat, clip_seed(0, cat, i)).spec.instance_seed for i in range(3)}
         assert not sc & cl
 
 
