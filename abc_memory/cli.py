@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "abc_memory.build_cli",  # build, inspect
     "abc_memory.store.cli",  # sql, stats, check, compact
     "runtime.query_cli",  # query
+    "runtime.correspondence.cli",  # correspond
     "runtime.eval.cli",  # eval affordance
     "runtime.grasp.cli",  # grasp
     "runtime.api.cli",  # serve

@@ -75,6 +75,7 @@ def methods():
 def speed(n: int = 20) -> dict:
     """ms per map: 8 variants vs 1 (the cost of the variants), and a second map
     onto the same target (a query's k memories; the target's descriptors are kept)."""
+    load_before = os.getloadavg()[0]
     b8 = get_backend("default")
     b1 = get_backend("default", config=replace(DefaultConfig(), variants=("rot0",)))
     t8, t1, tc = [], [], []
@@ -95,7 +96,7 @@ def speed(n: int = 20) -> dict:
         "ms_per_map_1_variant_p50": pct(t1, 50),
         "ms_per_map_8_variants_cached_target_p50": pct(tc, 50),
         "ratio_8_to_1_variants": pct(t8, 50) / pct(t1, 50),
-        "load_average_1min": os.getloadavg()[0],
+        "load_average_1min": max(load_before, os.getloadavg()[0]),
     }
 
 
@@ -187,7 +188,7 @@ def main(argv=None) -> int:
         f"{sp['ms_per_map_1_variant_p50']:.1f} ms; ratio {sp['ratio_8_to_1_variants']:.2f}",
         f"- 8 variants, target already described (a query's 2nd..k-th memory): "
         f"{sp['ms_per_map_8_variants_cached_target_p50']:.1f} ms",
-        f"- 1-min load average during the run: {sp['load_average_1min']:.1f} on {os.cpu_count()} CPUs "
+        f"- 1-min load average (higher of start and end of the timing): {sp['load_average_1min']:.1f} on {os.cpu_count()} CPUs "
         "(other jobs shared the machine; absolute times are inflated by it)",
         "",
         "## Warped pairs (same crop, rotation/scale/flip): error / target long side",

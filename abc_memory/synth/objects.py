@@ -62,9 +62,17 @@ def ycrcb(rgb: tuple[float, float, float]) -> tuple[float, float, float]:
     return y, (r - y) * 0.713 + 128.0, (b - y) * 0.564 + 128.0
 
 
-def is_skin_like(rgb: tuple[float, float, float], margin: float = 6.0) -> bool:
-    _, cr, cb = ycrcb(rgb)
-    return SKIN_CR[0] - margin <= cr <= SKIN_CR[1] + margin and SKIN_CB[0] - margin <= cb <= SKIN_CB[1] + margin
+def is_skin_like(rgb: tuple[float, float, float], margin: float = 6.0,
+                 shades: tuple[float, ...] = (1.0,)) -> bool:
+    """Whether a YCrCb skin box takes ``rgb`` (or any of its ``shades``: shading pulls Cr/Cb towards 128)."""
+    for k in shades:
+        _, cr, cb = ycrcb(tuple(min(1.0, c * k) for c in rgb))
+        if SKIN_CR[0] - margin <= cr <= SKIN_CR[1] + margin and SKIN_CB[0] - margin <= cb <= SKIN_CB[1] + margin:
+            return True
+    return False
+
+
+SHADES = (0.3, 0.45, 0.6, 0.8, 1.0, 1.2)
 
 
 def non_skin_color(rng: np.random.Generator, sat=(0.35, 0.95), val=(0.25, 0.95)) -> tuple[float, ...]:
@@ -72,7 +80,7 @@ def non_skin_color(rng: np.random.Generator, sat=(0.35, 0.95), val=(0.25, 0.95))
     for _ in range(100):
         h = float(rng.uniform(0, 1))
         rgb = colorsys.hsv_to_rgb(h, float(rng.uniform(*sat)), float(rng.uniform(*val)))
-        if not is_skin_like(rgb):
+        if not is_skin_like(rgb, shades=SHADES):
             return (round(rgb[0], 4), round(rgb[1], 4), round(rgb[2], 4), 1.0)
     return (0.2, 0.3, 0.8, 1.0)
 
@@ -408,7 +416,7 @@ def _wine_glass(b: _Builder, rng):
     b.add("bowl", "sphere", (gr * 0.85,), (0, 0, z0 + gr * 0.6), color=col, density=150)
     b.add("bowl", "cylinder", (gr, gh * 0.7), (0, 0, z0 + gr * 0.6 + gh * 0.35), color=col, density=150)
     b.add("wine", "cylinder", (gr * 0.9, 0.002), (0, 0, z0 + gr * 0.6 + gh * 0.7 + 0.001),
-          color=(0.45, 0.05, 0.12, 1), density=10)
+          color=(0.3, 0.04, 0.32, 1), density=10)
     return "stem", {"center": [0, 0, 0.006 + sl * 0.5], "axis": [0, 0, 1], "radius": sr + 0.004, "length": sl,
                     "mode": "side"}
 

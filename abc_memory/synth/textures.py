@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from abc_memory.synth.objects import is_skin_like
+from abc_memory.synth.objects import SHADES, is_skin_like
 
 
 def _palette(rng: np.random.Generator, n: int, base_hue: float, spread: float, sat=(0.1, 0.55)) -> list[tuple[int, int, int]]:
@@ -21,7 +21,7 @@ def _palette(rng: np.random.Generator, n: int, base_hue: float, spread: float, s
     while len(out) < n:
         h = (base_hue + rng.normal(0, spread)) % 1.0
         rgb = colorsys.hsv_to_rgb(h, float(rng.uniform(*sat)), float(rng.uniform(0.15, 0.95)))
-        if not is_skin_like(rgb, margin=10.0):
+        if not is_skin_like(rgb, margin=10.0, shades=SHADES):
             out.append(tuple(int(255 * c) for c in rgb))
     return out
 

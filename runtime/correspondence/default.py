@@ -41,7 +41,10 @@ differ by one of the square's 8 symmetries plus shape. The 8 variants'
 descriptors are read off the source's filtered maps (the filters commute with
 the square's symmetries), so a map costs one filter pass per image; the last
 target's dense descriptors are kept, since a query maps k memories onto one
-target.
+target. The target is searched coarse to fine: descriptors every
+``target_stride`` px, then full resolution around each peak. The reported
+similarity and the variant vote use the coarse grid (the same for every
+variant); ``maps`` are the coarse maps interpolated to target pixels.
 """
 
 from __future__ import annotations

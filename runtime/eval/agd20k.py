@@ -110,6 +110,16 @@ def box_from_heat(heat: np.ndarray, config: DatasetConfig = DatasetConfig()):
     return (max(0.0, x1 - dx), max(0.0, y1 - dy), min(float(w), x2 + dx), min(float(h), y2 + dy))
 
 
+def _gt_suffixes(image_suffix: str) -> list[str]:
+    """Suffixes a ground-truth file may have, lower and upper case, ``.png`` first."""
+    out = []
+    for suf in GT_SUFFIXES + (image_suffix,):
+        for v in (suf.lower(), suf.upper()):
+            if v not in out:
+                out.append(v)
+    return out
+
+
 def _hidden(rel: Path) -> bool:
     return any(part.startswith(".") or part.startswith("__MACOSX") for part in rel.parts)
 
@@ -143,8 +153,11 @@ def _find_dir(root: Path, name: str) -> Path | None:
     return None
 
 
-def open_dataset(root, boxes=None, config: DatasetConfig = DatasetConfig()) -> Dataset:
-    """Index an AGD20K-layout folder (``egocentric/`` and ``GT/``); nothing is decoded yet."""
+def open_dataset(root, boxes=None, config: DatasetConfig = DatasetConfig(), actions=None) -> Dataset:
+    """Index an AGD20K-layout folder (``egocentric/`` and ``GT/``); nothing is decoded yet.
+
+    ``actions`` keeps only those action folders (the paper evaluates ``hold``); None keeps all.
+    """
     root = Path(root)
     if not root.is_dir():
         raise InputError(f"{root}: no such data folder")
@@ -169,8 +182,10 @@ def open_dataset(root, boxes=None, config: DatasetConfig = DatasetConfig()) -> D
         if len(rel.parts) < 3:
             warnings.append(f"{key}: skipped, not under egocentric/<action>/<object>/")
             continue
+        if actions and rel.parts[0].lower() not in {a.lower() for a in actions}:
+            continue
         gt_path = next(
-            (p for p in (gt / rel.with_suffix(s) for s in GT_SUFFIXES + (path.suffix,)) if p.is_file()), None
+            (p for p in (gt / rel.with_suffix(s) for s in _gt_suffixes(path.suffix)) if p.is_file()), None
         )
         if gt_path is None:
             warnings.append(f"{key}: skipped, no ground truth at GT/{rel.with_suffix('.png').as_posix()}")
@@ -188,5 +203,6 @@ def open_dataset(root, boxes=None, config: DatasetConfig = DatasetConfig()) -> D
             )
         )
     if not samples:
-        raise InputError(f"{root}: no image under egocentric/<action>/<object>/ has a ground-truth map in GT/")
+        which = f" of action(s) {', '.join(actions)}" if actions else ""
+        raise InputError(f"{root}: no image{which} under egocentric/<action>/<object>/ has a ground-truth map in GT/")
     return Dataset(root=root, samples=samples, warnings=warnings, boxes_path=boxes_path if box_map else None)

@@ -25,7 +25,7 @@ def cmd_affordance(args) -> int:
     main_k = args.main_k if args.main_k else (5 if 5 in args.top_k else max(args.top_k))
     dcfg = DatasetConfig() if args.box_dilation is None else DatasetConfig(box_dilation=args.box_dilation)
     config = EvalConfig(top_k=args.top_k, main_k=main_k, seed=args.seed, dataset=dcfg)
-    dataset = open_dataset(args.data, boxes=args.boxes, config=config.dataset)
+    dataset = open_dataset(args.data, boxes=args.boxes, config=config.dataset, actions=args.action)
     if args.limit:
         dataset.samples = dataset.samples[: args.limit]
     query = open_query(args, QueryConfig(top_k=max(config.ks())))
@@ -62,6 +62,8 @@ def register(subparsers) -> None:
                    help="JSON {image key: [x1,y1,x2,y2]} (default DATA/boxes.json if present, else boxes from GT)")
     a.add_argument("--box-dilation", type=float, default=None,
                    help="grow a box made from a heat map by this fraction per side (default: DatasetConfig's)")
+    a.add_argument("--action", action="append", metavar="NAME",
+                   help="evaluate only this action folder (repeatable; the paper uses 'hold'; default: all)")
     a.add_argument("--seed", type=int, default=0, help="seed of the random-in-box floor")
     a.add_argument("--limit", type=int, default=0, help="evaluate only the first N images (0: all)")
     a.add_argument("--quiet", action="store_true", help="no progress bar")

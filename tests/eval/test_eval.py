@@ -199,3 +199,28 @@ def test_report_with_no_seen_images(tmp_path):
     md = paths["report"].read_text()
     assert "| seen SR ↑" not in md and "| unseen SR ↑ |" in md  # Table 1: only unseen and overall columns
     assert "| 1 |" in md and "–" in md
+
+
+def test_action_filter(foreign_data):
+    import shutil
+
+    root, _ = foreign_data
+    for sub in ("egocentric", "GT"):
+        shutil.copytree(root / sub / "hold" / "mug", root / sub / "cut" / "knife")
+    assert {s.action for s in open_dataset(root).samples} == {"hold", "cut"}
+    ds = open_dataset(root, actions=["hold"])
+    assert {s.action for s in ds.samples} == {"hold"} and len(ds.samples) == 3
+    with pytest.raises(InputError, match="action"):
+        open_dataset(root, actions=["push"])
+
+
+def test_upper_case_suffixes(tmp_path):
+    root = tmp_path / "agd"
+    make_foreign_dataset(root)
+    img = root / "egocentric" / "hold" / "mug" / "mug_000001.jpg"
+    img.rename(img.with_suffix(".JPG"))
+    gt = root / "GT" / "hold" / "mug" / "mug_000001.png"
+    gt.rename(gt.with_suffix(".PNG"))
+    ds = open_dataset(root)
+    s = next(s for s in ds.samples if s.key == "hold/mug/mug_000001.JPG")
+    assert s.gt_path.name == "mug_000001.PNG"

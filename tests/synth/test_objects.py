@@ -63,7 +63,7 @@ def test_from_json_names_the_problem():
 def test_colours_avoid_skin():
     rng = np.random.default_rng(0)
     for _ in range(200):
-        assert not O.is_skin_like(O.non_skin_color(rng)[:3])
+        assert not O.is_skin_like(O.non_skin_color(rng)[:3], shades=O.SHADES)
 
 
 def test_spawn_object_links_and_physics():
