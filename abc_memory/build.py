@@ -86,6 +86,8 @@ class ClipResult:
             "rejected": len(self.rejects),
             "config_hash": self.config_hash,
             "pipeline_version": PIPELINE_VERSION,
+            "detector": self.detector,
+            "encoder_id": self.encoder_id,
         }
 
 
@@ -555,8 +557,10 @@ def commit_clip(store, result: ClipResult):
 
 
 # ----------------------------------------------------------------------------- many clips
-def _built_keys(store) -> set[tuple[str, str, str]]:
-    t = store.sql("SELECT DISTINCT source_uri, source_hash, config_hash FROM sources")
+def _built_keys(store, detector: str) -> set[tuple[str, str, str]]:
+    """(uri, content hash, config hash) of the sources this detector already built into the store."""
+    t = store.sql("SELECT DISTINCT source_uri, source_hash, config_hash FROM sources WHERE detector = ?",
+                  [detector_id(detector)])
     return set(zip(t.column(0).to_pylist(), t.column(1).to_pylist(), t.column(2).to_pylist()))
 
 
@@ -600,7 +604,7 @@ def build(
     enc = get_encoder(encoder, encoder_path)
     store = MemoryStore.create(store_root, encoder_id=enc.id, embedding_dim=enc.dim)
     chash = config_hash(config)
-    done = set() if rebuild else _built_keys(store)
+    done = set() if rebuild else _built_keys(store, detector)
     summary = BuildSummary(store=str(store.root), encoder_id=enc.id)
     reasons: Counter[str] = Counter()
     t0 = time.perf_counter()

@@ -198,29 +198,16 @@ def load_encoder(name: str, path: str | None = None):
 
 # ---------------------------------------------------------------- the task
 def _already_built(store, source_hash: str, category: str, cfg_hash: str, detector: str) -> dict | None:
-    """The store's own record of this exact build, if a previous run committed it (e.g. before a kill).
-
-    The sources table names content, category, config and code version but not the
-    detector; the records do. So only a build that stored records made by this
-    detector counts: a video that gave no records is built again (cheap, and
-    correct when the detector changed), which adds a second sources row, never a
-    duplicate record.
-    """
+    """The store's own record of this exact build, if a previous run committed it (e.g. before a kill)."""
     from abc_memory import PIPELINE_VERSION
     from abc_memory.build import detector_id
 
     rows = store.sql(
         "SELECT records, events, rejected FROM sources WHERE source_hash = ? AND category = ? "
-        "AND config_hash = ? AND pipeline_version = ? AND records > 0 ORDER BY created_at DESC LIMIT 1",
-        [source_hash, category, cfg_hash, PIPELINE_VERSION],
+        "AND config_hash = ? AND pipeline_version = ? AND detector = ? ORDER BY created_at DESC LIMIT 1",
+        [source_hash, category, cfg_hash, PIPELINE_VERSION, detector_id(detector)],
     ).to_pylist()
-    if not rows:
-        return None
-    n = store.sql(
-        "SELECT count(*) AS n FROM memory WHERE source_hash = ? AND category = ? AND detector = ?",
-        [source_hash, category, detector_id(detector)],
-    ).to_pylist()[0]["n"]
-    return rows[0] if n else None
+    return rows[0] if rows else None
 
 
 def _reject_reasons(rejects: list[dict]) -> dict[str, int]:

@@ -113,6 +113,8 @@ SOURCE_SCHEMA = pa.schema(
         pa.field("rejected", pa.int32(), nullable=False),
         pa.field("config_hash", pa.string(), nullable=False),
         pa.field("pipeline_version", pa.string(), nullable=False),
+        pa.field("detector", pa.string()),
+        pa.field("encoder_id", pa.string()),
         pa.field("created_at", pa.timestamp("us", tz="UTC"), nullable=False),
     ]
 )
