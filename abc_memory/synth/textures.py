@@ -18,7 +18,11 @@ from abc_memory.synth.objects import SHADES, is_skin_like
 
 def _palette(rng: np.random.Generator, n: int, base_hue: float, spread: float, sat=(0.1, 0.55)) -> list[tuple[int, int, int]]:
     out: list[tuple[int, int, int]] = []
+    tries = 0
     while len(out) < n:
+        tries += 1
+        if tries % 50 == 0:  # this hue has too little non-skin room: move away from it
+            base_hue = (base_hue + 0.17) % 1.0
         h = (base_hue + rng.normal(0, spread)) % 1.0
         rgb = colorsys.hsv_to_rgb(h, float(rng.uniform(*sat)), float(rng.uniform(0.15, 0.95)))
         if not is_skin_like(rgb, margin=10.0, shades=SHADES):
