@@ -16,6 +16,15 @@ def _step(console: Console, n: int, total: int, text: str) -> float:
     return time.perf_counter()
 
 
+def _with_progress(console: Console, label: str, total: int, fn):
+    """Run ``fn(progress_callback)`` under a rich progress bar advanced by the callback."""
+    from rich.progress import Progress
+
+    with Progress(console=console) as prog:
+        task = prog.add_task(label, total=total)
+        return fn(lambda *_: prog.advance(task))
+
+
 def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
     from abc_memory.synth.objects import GRASPABLE_CATEGORIES, SEEN_CATEGORIES, UNSEEN_CATEGORIES
 
@@ -34,8 +43,9 @@ def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
     from abc_memory.synth.clips import generate_clips
 
     clips_dir = out / "clips"
-    clips = generate_clips(clips_dir, list(SEEN_CATEGORIES), cfg.clips_per_category, cfg.seed,
-                           formats=("mp4", "frames"))
+    clips = _with_progress(console, "rendering clips", len(SEEN_CATEGORIES) * cfg.clips_per_category,
+                           lambda cb: generate_clips(clips_dir, list(SEEN_CATEGORIES), cfg.clips_per_category,
+                                                     cfg.seed, formats=("mp4", "frames"), progress=cb))
     timings["clips"] = time.perf_counter() - t0
     console.print(f"{len(clips)} clips in {clips_dir} ({timings['clips']:.0f} s)")
 
@@ -46,6 +56,7 @@ def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
     if use_flow:
         os.environ.setdefault("PREFECT_HOME", str(out / ".prefect"))
         os.environ.setdefault("DO_NOT_TRACK", "1")
+        os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
         os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
         from flows.build_flow import build_memory_flow
 
@@ -80,8 +91,10 @@ def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
     from abc_memory.synth.scenes import generate_scenes
 
     scenes_dir = out / "scenes"
-    scene_paths = generate_scenes(scenes_dir, list(SEEN_CATEGORIES) + list(UNSEEN_CATEGORIES),
-                                  cfg.scenes_per_category, cfg.seed + 1)
+    scene_cats = list(SEEN_CATEGORIES) + list(UNSEEN_CATEGORIES)
+    scene_paths = _with_progress(console, "rendering scenes", len(scene_cats) * cfg.scenes_per_category,
+                                 lambda cb: generate_scenes(scenes_dir, scene_cats, cfg.scenes_per_category,
+                                                            cfg.seed + 1, progress=cb))
     timings["scenes"] = time.perf_counter() - t0
     console.print(f"{len(scene_paths)} scenes in {scenes_dir} ({timings['scenes']:.0f} s)")
 
@@ -108,13 +121,21 @@ def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
     grasp_dir.mkdir()
     outcomes = []
     graspable = [p for p in scene_paths if Path(p).parent.name in GRASPABLE_CATEGORIES]
+    # videos of one scene each of several categories, seen and unseen alternately
+    firsts = {}
+    for p in graspable:
+        firsts.setdefault(Path(p).parent.name, Path(p))
+    seen_first = [firsts[c] for c in SEEN_CATEGORIES if c in firsts]
+    unseen_first = [firsts[c] for c in UNSEEN_CATEGORIES if c in firsts]
+    alternating = [p for pair in zip(seen_first, unseen_first) for p in pair]
+    filmed = set(alternating[: cfg.grasp_videos])
     from rich.progress import Progress
 
     with Progress(console=console) as prog:
         task = prog.add_task("grasping", total=len(graspable))
-        for i, scene in enumerate(graspable):
+        for scene in graspable:
             scene = Path(scene)
-            video = grasp_dir / f"{scene.name}.mp4" if i < cfg.grasp_videos else None
+            video = grasp_dir / f"{scene.name}.mp4" if scene in filmed else None
             o = pipe.run(scene, video_path=video, frame_path=grasp_dir / f"{scene.name}.png")
             outcomes.append(o)
             prog.advance(task)

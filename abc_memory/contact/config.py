@@ -59,6 +59,18 @@ class SkinConfig:
     # Not in the paper: grow the F_j object box by the F_c box mapped back through the homography,
     # because boxes of the visible object miss the part the hand covers (see homography.amodal_box).
     amodal_object_box: bool = True
+    # Not in the paper: keep only the skin pixels at the fingertip end of the contact region, those
+    # whose position along the wrist -> fingertip direction is at or beyond this quantile (0 = keep
+    # all, the paper). Palm and wrist lie over large objects without touching them and pull the
+    # mean off the part (see skin.fingertip_pixels).
+    fingertip_quantile: float = 0.0
+    # ... only when at least this share of the hand box lies inside the object box (objects larger
+    # than the hand); around smaller objects the object box already cuts the hand down.
+    fingertip_min_hand_inside: float = 0.8
+    # A hand-box edge this close to the frame border is where the arm enters (the wrist side).
+    wrist_border_px: float = 2.0
+    # Weight of the hand -> object direction against the away-from-border direction (0..1).
+    finger_direction_mix: float = 0.5
 
 
 @dataclass(frozen=True)

@@ -159,10 +159,12 @@ def contact_points(
         m = model.mask(region)
         ys, xs = np.nonzero(m)
         if len(xs) >= config.min_skin_pixels:
+            xs, ys = fingertip_pixels(xs + x1 + 0.5, ys + y1 + 0.5, hand_box, object_box, (h, w), config)
+            xs, ys = xs - x1 - 0.5, ys - y1 - 0.5
             n = min(config.n_contact_points, len(xs))
             pick = rng.choice(len(xs), size=n, replace=False)
             pts = np.stack([xs[pick] + x1 + 0.5, ys[pick] + y1 + 0.5], axis=1).astype(np.float32)
-            return ContactPoints(pts, method, int(len(xs)))
+            return ContactPoints(pts, method, int(m.sum()))
     if region_box is not None and config.fallback == "dilate_then_centre":
         base = inter if inter is not None else region_box
         cx, cy = (base[0] + base[2]) / 2, (base[1] + base[3]) / 2
@@ -176,6 +178,71 @@ def contact_points(
         None, "none", 0, "no_skin_pixels",
         f"fewer than {config.min_skin_pixels} skin pixels in hand box ∩ object box {_fmt(inter or region_box)}",
     )
+
+
+def finger_direction(hand_box: Box, object_box: Box, shape: tuple[int, int], config: SkinConfig) -> np.ndarray | None:
+    """Unit vector from the wrist towards the fingertips in image pixels, or None when unknown.
+
+    The arm enters the frame where the hand box touches the frame border (within
+    ``wrist_border_px``): the fingers point away from those borders. Without a border the hand
+    reaches towards the object: the direction is hand-box centre -> object-box centre.
+    ``finger_direction_mix`` blends the two when both exist (0 = border only, 1 = object only).
+    """
+    h, w = shape
+    m = config.wrist_border_px
+    border = np.zeros(2)
+    if hand_box[0] <= m:
+        border[0] += 1
+    if hand_box[2] >= w - m:
+        border[0] -= 1
+    if hand_box[1] <= m:
+        border[1] += 1
+    if hand_box[3] >= h - m:
+        border[1] -= 1
+    hc = np.array([(hand_box[0] + hand_box[2]) / 2, (hand_box[1] + hand_box[3]) / 2])
+    oc = np.array([(object_box[0] + object_box[2]) / 2, (object_box[1] + object_box[3]) / 2])
+    reach = oc - hc
+    nb, nr = np.linalg.norm(border), np.linalg.norm(reach)
+    if nb > 0 and nr > 1e-6:
+        d = (1 - config.finger_direction_mix) * border / nb + config.finger_direction_mix * reach / nr
+    elif nb > 0:
+        d = border / nb
+    elif nr > 1e-6:
+        d = reach / nr
+    else:
+        return None
+    n = np.linalg.norm(d)
+    return d / n if n > 1e-6 else None
+
+
+def fingertip_pixels(
+    xs: np.ndarray, ys: np.ndarray, hand_box: Box, object_box: Box, shape: tuple[int, int], config: SkinConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The skin pixels at the fingertip end of the contact region (``fingertip_quantile``).
+
+    Not in the paper: skin inside hand box ∩ object box includes palm and wrist, which lie over
+    the object in the image without touching it; fingertips do. Pixels are ranked by their
+    position along the wrist -> fingertip direction and those at or beyond the quantile are kept.
+    0 keeps them all (the paper's rule); so does an unknown direction. Only applied when at least
+    ``fingertip_min_hand_inside`` of the hand box lies in the object box (objects larger than the
+    hand: drawers, doors, pans), where hand box ∩ object box holds the whole hand; around a small
+    object the fingers wrap it and all skin in the overlap touches.
+    """
+    q = config.fingertip_quantile
+    if q <= 0 or len(xs) < config.min_skin_pixels:
+        return xs, ys
+    inter = intersect(hand_box, object_box)
+    hand_area = max((hand_box[2] - hand_box[0]) * (hand_box[3] - hand_box[1]), 1e-9)
+    if inter is None or (inter[2] - inter[0]) * (inter[3] - inter[1]) / hand_area < config.fingertip_min_hand_inside:
+        return xs, ys  # the object box already cuts the hand down to where it touches
+    d = finger_direction(hand_box, object_box, shape, config)
+    if d is None:
+        return xs, ys
+    proj = xs * d[0] + ys * d[1]
+    keep = proj >= np.quantile(proj, q)
+    if keep.sum() < config.min_skin_pixels:
+        return xs, ys
+    return xs[keep], ys[keep]
 
 
 def _grow(box: Box, px: float) -> Box:

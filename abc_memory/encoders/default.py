@@ -1,26 +1,41 @@
-"""The weight-free default encoder: a pyramid of oriented gradients plus a centre-weighted HSV histogram.
+"""The weight-free default encoder: silhouette shape first (pose-normalised), a little colour.
 
 Why this descriptor. Robo-ABC retrieves, for a new object, memories of objects
-that are *held the same way*: similar outline and parts (handle, blade, rim), and
-secondarily similar colour. Without learned features the classical answer for
-"shape at several scales" is PHOG (Bosch, Zisserman & Munoz 2007: HOG histograms
-over a spatial pyramid), and for colour a joint HSV histogram (hue separated from
-shading). Details:
+that are *held the same way*: similar outline and parts (handle, blade, rim). In
+the data this project sees, an object's colour says little about its category (it
+varies per instance), while the silhouette (an elongated tool with a handle, a
+round container, a stemmed glass) says a lot. Without learned features we describe
+the silhouette with classical, cheap, deterministic measurements. Details:
 
-* the crop is padded to a square by edge replication (so aspect ratio survives and
-  padding adds no gradients), resized to ``size`` x ``size``;
-* shape: unsigned gradient orientations of the strongest colour channel (so an
-  object as bright as the table still has edges), magnitudes minus a noise floor,
-  ``orientations`` bins with linear interpolation, over a 4x4 / 2x2 / 1x1 pyramid
-  (each level L2-normalised so coarse and fine count equally), plus the crop's log
-  aspect ratio softly binned (``aspect_bins``) because padding hides elongation;
-* colour: joint H x S x V histogram (``hsv_bins``), each pixel weighted by a
-  centred Gaussian so the table around the object counts less;
-* the colour block is square-rooted (Hellinger kernel: histograms compare by
-  Bhattacharyya similarity, robust to a few dominant bins; the shape block keeps its
-  magnitudes, which separated shapes better in our tests); each block is L2-normalised and scaled by the square
-  root of its weight, so the cosine of two vectors is the weighted mean of the block
-  cosines. Dimension: 12 x 21 + 4 + 16 x 4 x 4 = 512.
+* the crop is padded to a square by edge replication and resized to ``size`` x
+  ``size``;
+* foreground: the colour distance of every pixel to the crop's border colours
+  (the crop has a margin of table around the object), Otsu-thresholded,
+  cleaned by a morphological opening and kept to the connected components that
+  touch the crop's central region (a textured table's blobs on the border drop
+  out); if that finds too little or too much, a centred ellipse of the crop stands in;
+* pose normalisation: the mask's principal axis is turned horizontal and the
+  mask flipped so that its heavier end (by third moment) lies to the right and
+  its heavier side down, so a hammer lying at any in-plane angle describes like
+  any other hammer; the aligned mask is cropped to its box and resized keeping
+  its aspect ratio;
+* shape blocks (each L2-normalised and weighted, see below):
+
+  - ``hog``: oriented gradients of the aligned, slightly blurred mask over a
+    4x4 / 2x2 / 1x1 pyramid (``orientations`` bins) -- the outline's parts;
+  - ``profile``: the mask's thickness along the major axis (``profile_bins``), and
+    its upper and lower extents separately -- where the handle is and where the head is;
+  - ``radial``: the distance from the centroid to the outline over
+    ``radial_bins`` angles from the major axis -- round vs elongated vs pronged;
+  - ``scalars``: elongation (log axis ratio), solidity, extent, fill of the
+    ellipse, the log Hu moments 1-4 and the crop's log aspect ratio, each softly
+    binned (``scalar_bins`` Gaussian bins) so the cosine compares them;
+
+* ``colour``: a joint H x S x V histogram of the foreground pixels (``hsv_bins``),
+  square-rooted (Hellinger), with a small weight;
+* each block is L2-normalised and scaled by the square root of its weight, so the
+  cosine of two vectors is the weighted mean of the block cosines. Dimension:
+  12 x 21 + 3 x 24 + 32 + 9 x 8 + 8 x 4 x 2 + 20 = 512.
 """
 
 from __future__ import annotations
@@ -33,8 +48,9 @@ import numpy as np
 
 from abc_memory.encoders.base import Encoder
 
-DESCRIPTOR = "phog-hsv"
-VERSION = "v1"
+DESCRIPTOR = "silhouette"
+VERSION = "v2"
+N_SCALARS = 9
 
 
 @dataclass(frozen=True)
@@ -42,23 +58,30 @@ class DefaultEncoderConfig:
     size: int = 64
     orientations: int = 12
     pyramid: tuple[int, ...] = (4, 2, 1)
-    aspect_bins: int = 4
-    hsv_bins: tuple[int, int, int] = (16, 4, 4)
-    shape_weight: float = 0.6
-    colour_weight: float = 0.4
-    #: std of the centre weighting of colour pixels, as a fraction of the crop side
-    centre_sigma: float = 0.35
-    #: gradient magnitudes (Sobel, intensities in [0, 1]) below this are sensor noise, not shape
-    gradient_floor: float = 0.1
-    #: power applied to each block before its L2 norm: 1 keeps HOG's magnitudes, 0.5 is Hellinger
-    shape_power: float = 1.0
-    colour_power: float = 0.5
+    profile_bins: int = 24
+    radial_bins: int = 32
+    scalar_bins: int = 8
+    hsv_bins: tuple[int, int, int] = (8, 4, 2)
+    #: zero padding so that the dimension stays a round 512
+    pad: int = 20
+    hog_weight: float = 0.3
+    profile_weight: float = 0.25
+    radial_weight: float = 0.15
+    scalar_weight: float = 0.2
+    colour_weight: float = 0.1
+    #: a pixel is foreground when its colour distance to the border exceeds at least this (0-255 scale)
+    min_contrast: float = 18.0
 
     @property
     def dim(self) -> int:
         cells = sum(g * g for g in self.pyramid)
         h, s, v = self.hsv_bins
-        return self.orientations * cells + self.aspect_bins + h * s * v
+        return (self.orientations * cells + 3 * self.profile_bins + self.radial_bins
+                + N_SCALARS * self.scalar_bins + h * s * v + self.pad)
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
 class DefaultEncoder(Encoder):
@@ -77,13 +100,13 @@ class DefaultEncoder(Encoder):
         self.id = base
         s = config.size
         yy, xx = np.mgrid[0:s, 0:s].astype(np.float32)
-        c = (s - 1) / 2
-        sig = config.centre_sigma * s
-        self._centre_w = np.exp(-((xx - c) ** 2 + (yy - c) ** 2) / (2 * sig * sig)).ravel()
         finest = max(config.pyramid)
         cell = s // finest
         self._cell_index = ((yy // cell) * finest + (xx // cell)).astype(np.int64).ravel()
+        c = (s - 1) / 2
+        self._fallback = ((((xx - c) / (0.4 * s)) ** 2 + ((yy - c) / (0.4 * s)) ** 2) <= 1.0).astype(np.uint8)
 
+    # -- steps ---------------------------------------------------------------------------------
     def _prepare(self, rgb: np.ndarray) -> np.ndarray:
         import cv2
 
@@ -94,19 +117,88 @@ class DefaultEncoder(Encoder):
         interp = cv2.INTER_AREA if side > self.config.size else cv2.INTER_LINEAR
         return cv2.resize(sq, (self.config.size, self.config.size), interpolation=interp)
 
-    def _shape(self, img: np.ndarray, aspect: float) -> np.ndarray:
+    def _mask(self, img: np.ndarray) -> np.ndarray:
+        """Foreground mask (uint8 0/1) from the colour distance to the border pixels."""
+        import cv2
+
+        s = self.config.size
+        lab = cv2.cvtColor(cv2.GaussianBlur(img, (3, 3), 0), cv2.COLOR_RGB2LAB).astype(np.float32)
+        b = 2
+        border = np.concatenate([lab[:b].reshape(-1, 3), lab[-b:].reshape(-1, 3),
+                                 lab[:, :b].reshape(-1, 3), lab[:, -b:].reshape(-1, 3)])
+        # distance to the nearest of a few border colours (a textured table has several)
+        refs = np.concatenate([np.median(border, axis=0)[None], border[:: max(1, len(border) // 48)]])
+        d = np.min(np.linalg.norm(lab.reshape(-1, 1, 3) - refs[None], axis=2), axis=1).reshape(s, s)
+        d8 = np.clip(d * (255.0 / max(float(d.max()), 1e-6)), 0, 255).astype(np.uint8)
+        thr, _ = cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        thr_abs = max(thr * float(d.max()) / 255.0, self.config.min_contrast)
+        m = (d > thr_abs).astype(np.uint8)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        n, lab_cc, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        if n > 1:
+            q0, q1 = s // 4, s - s // 4
+            centre = lab_cc[q0:q1, q0:q1]
+            keep = np.zeros(n, bool)
+            keep[np.unique(centre[centre > 0])] = True
+            if not keep.any():
+                keep[1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))] = True
+            keep[0] = False
+            m = keep[lab_cc].astype(np.uint8)
+        area = int(m.sum())
+        if area < 0.02 * s * s or area > 0.92 * s * s:
+            m = self._fallback.copy()
+        return m
+
+    def _align(self, m: np.ndarray):
+        """The mask turned to its principal axis (heavier end right, heavier side down), box-cropped."""
+        import cv2
+
+        s = self.config.size
+        ys, xs = np.nonzero(m)
+        cx, cy = xs.mean(), ys.mean()
+        dx, dy = xs - cx, ys - cy
+        cov = np.array([[np.mean(dx * dx), np.mean(dx * dy)], [np.mean(dx * dy), np.mean(dy * dy)]])
+        evals, evecs = np.linalg.eigh(cov)
+        major = evecs[:, 1]
+        angle = float(np.degrees(np.arctan2(major[1], major[0])))
+        big = 2 * s
+        rot = cv2.getRotationMatrix2D((float(cx), float(cy)), angle, 1.0)
+        rot[:, 2] += (big / 2 - cx, big / 2 - cy)
+        a = cv2.warpAffine(m.astype(np.float32), rot, (big, big), flags=cv2.INTER_LINEAR)
+        a = (a > 0.5).astype(np.float32)
+        ys2, xs2 = np.nonzero(a)
+        if len(xs2) == 0:
+            a = np.zeros((big, big), np.float32)
+            a[big // 2 - 2:big // 2 + 2, big // 2 - 2:big // 2 + 2] = 1
+            ys2, xs2 = np.nonzero(a)
+        u = xs2 - xs2.mean()
+        v = ys2 - ys2.mean()
+        if np.mean(u ** 3) < 0:
+            a = a[:, ::-1]
+        if np.mean(v ** 3) < 0:
+            a = a[::-1, :]
+        ys2, xs2 = np.nonzero(a)
+        a = a[ys2.min():ys2.max() + 1, xs2.min():xs2.max() + 1]
+        elong = float(np.sqrt(max(evals[1], 1e-6) / max(evals[0], 1e-6)))
+        return np.ascontiguousarray(a), elong
+
+    def _hog(self, a: np.ndarray) -> np.ndarray:
         import cv2
 
         cfg = self.config
-        f = img.astype(np.float32) / 255.0
+        s = cfg.size
+        h, w = a.shape
+        scale = (s - 4) / max(h, w)
+        nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
+        small = cv2.resize(a, (nw, nh), interpolation=cv2.INTER_AREA)
+        canvas = np.zeros((s, s), np.float32)
+        t, left = (s - nh) // 2, (s - nw) // 2
+        canvas[t:t + nh, left:left + nw] = small
+        f = cv2.GaussianBlur(canvas, (5, 5), 1.0)
         gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
         gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
-        # per pixel, the colour channel with the strongest gradient (Dalal & Triggs): an object of the
-        # table's brightness but another hue still has edges
-        k = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
-        gx = np.take_along_axis(gx, k, 2)[..., 0]
-        gy = np.take_along_axis(gy, k, 2)[..., 0]
-        mag = np.maximum(np.sqrt(gx * gx + gy * gy) - cfg.gradient_floor, 0.0).ravel()
+        mag = np.sqrt(gx * gx + gy * gy).ravel()
         theta = np.mod(np.arctan2(gy, gx), np.pi).ravel()
         nb = cfg.orientations
         pos = theta / np.pi * nb - 0.5
@@ -121,37 +213,104 @@ class DefaultEncoder(Encoder):
         grid = hist.reshape(finest, finest, nb)
         levels = []
         for g in cfg.pyramid:
-            f = finest // g
-            lvl = grid.reshape(g, f, g, f, nb).sum(axis=(1, 3)).ravel()
-            levels.append(lvl / max(np.linalg.norm(lvl), 1e-12))
-        centres = np.linspace(-1.0, 1.0, cfg.aspect_bins) if cfg.aspect_bins > 1 else np.zeros(1)
-        width = (centres[1] - centres[0]) if cfg.aspect_bins > 1 else 1.0
-        la = float(np.clip(np.log(aspect), -1.5, 1.5))
-        asp = np.exp(-((la - centres) ** 2) / (2 * width * width))
-        levels.append(asp / max(np.linalg.norm(asp), 1e-12))
+            k = finest // g
+            levels.append(_unit(grid.reshape(g, k, g, k, nb).sum(axis=(1, 3)).ravel()))
         return np.concatenate(levels)
 
-    def _colour(self, img: np.ndarray) -> np.ndarray:
+    def _profile(self, a: np.ndarray) -> np.ndarray:
+        """Thickness, upper and lower extent along the major axis, relative to the length."""
+        import cv2
+
+        nb = self.config.profile_bins
+        h, w = a.shape
+        r = cv2.resize(a, (nb, max(h, 1)), interpolation=cv2.INTER_AREA)  # columns pooled to nb bins
+        rows = np.arange(h, dtype=np.float32)[:, None] - (h - 1) / 2
+        thick = r.sum(axis=0) / max(w, 1)
+        up = (r * (rows < 0)).sum(axis=0) / max(w, 1)
+        down = (r * (rows >= 0)).sum(axis=0) / max(w, 1)
+        return np.concatenate([thick, up, down])
+
+    def _radial(self, m: np.ndarray) -> np.ndarray:
+        import cv2
+
+        nb = self.config.radial_bins
+        cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        pts = np.concatenate([c.reshape(-1, 2) for c in cnts]).astype(np.float32)
+        ys, xs = np.nonzero(m)
+        cx, cy = xs.mean(), ys.mean()
+        dx, dy = xs - cx, ys - cy
+        cov = np.array([[np.mean(dx * dx), np.mean(dx * dy)], [np.mean(dx * dy), np.mean(dy * dy)]])
+        major = np.linalg.eigh(cov)[1][:, 1]
+        ang0 = np.arctan2(major[1], major[0])
+        px, py = pts[:, 0] - cx, pts[:, 1] - cy
+        ang = np.mod(np.arctan2(py, px) - ang0, 2 * np.pi)
+        # the skew along the major axis picks which direction counts as angle 0
+        proj = dx * major[0] + dy * major[1]
+        if np.mean(proj ** 3) < 0:
+            ang = np.mod(ang + np.pi, 2 * np.pi)
+        idx = np.minimum((ang / (2 * np.pi) * nb).astype(np.int64), nb - 1)
+        dist = np.sqrt(px * px + py * py)
+        prof = np.zeros(nb, np.float64)
+        np.maximum.at(prof, idx, dist)
+        # mirror symmetry about the major axis: bin i and bin nb - i describe the same thing
+        prof = 0.5 * (prof + np.roll(prof[::-1], 1))
+        return prof / max(float(prof.max()), 1e-6)
+
+    def _scalars(self, m: np.ndarray, a: np.ndarray, elong: float, aspect: float) -> np.ndarray:
+        import cv2
+
+        nb = self.config.scalar_bins
+        area = float(m.sum())
+        cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        hull = cv2.convexHull(np.concatenate(cnts))
+        solidity = area / max(float(cv2.contourArea(hull)), 1.0)
+        extent = float(a.sum()) / max(a.size, 1)
+        hu = cv2.HuMoments(cv2.moments(m, binaryImage=True)).ravel()[:4]
+        loghu = -np.sign(hu) * np.log10(np.abs(hu) + 1e-12)
+        # each scalar to roughly [0, 1] before soft binning
+        vals = np.array([
+            np.log(max(elong, 1.0)) / np.log(12.0),
+            solidity,
+            extent,
+            (extent / (np.pi / 4)),
+            (loghu[0] - 0.0) / 1.2,
+            (loghu[1] - 0.0) / 4.0,
+            (loghu[2] - 1.0) / 6.0,
+            (loghu[3] - 1.0) / 7.0,
+            0.5 + np.log(aspect) / 3.0,
+        ])
+        vals = np.clip(np.nan_to_num(vals, nan=0.5), 0.0, 1.0)
+        centres = np.linspace(0.0, 1.0, nb)
+        width = centres[1] - centres[0]
+        soft = np.exp(-((vals[:, None] - centres[None]) ** 2) / (2 * width * width))
+        soft /= soft.sum(axis=1, keepdims=True)
+        return soft.ravel()
+
+    def _colour(self, img: np.ndarray, m: np.ndarray) -> np.ndarray:
         import cv2
 
         hb, sb, vb = self.config.hsv_bins
         hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(np.int64)
         idx = ((hsv[:, 0] * hb) >> 8) * (sb * vb) + ((hsv[:, 1] * sb) >> 8) * vb + ((hsv[:, 2] * vb) >> 8)
-        return np.bincount(idx, weights=self._centre_w, minlength=hb * sb * vb)
+        w = m.ravel().astype(np.float64) + 0.05
+        return np.sqrt(np.bincount(idx, weights=w, minlength=hb * sb * vb))
 
     def describe(self, rgb: np.ndarray) -> np.ndarray:
         """The descriptor of one RGB crop (not yet globally normalised)."""
+        cfg = self.config
         h, w = rgb.shape[:2]
         img = self._prepare(rgb)
+        m = self._mask(img)
+        a, elong = self._align(m)
         blocks = [
-            (self._shape(img, w / h), self.config.shape_weight),
-            (self._colour(img), self.config.colour_weight),
+            (self._hog(a), cfg.hog_weight),
+            (self._profile(a), cfg.profile_weight),
+            (self._radial(m), cfg.radial_weight),
+            (self._scalars(m, a, elong, w / h), cfg.scalar_weight),
+            (self._colour(img, m), cfg.colour_weight),
         ]
-        out = []
-        for vec, weight in blocks:
-            v = np.sqrt(np.maximum(vec, 0.0))
-            v = v / max(np.linalg.norm(v), 1e-12)
-            out.append(v * np.sqrt(weight))
+        out = [_unit(np.maximum(vec, 0.0)) * np.sqrt(weight) for vec, weight in blocks]
+        out.append(np.zeros(cfg.pad))
         return np.concatenate(out).astype(np.float32)
 
     def _encode_batch(self, images: list[np.ndarray]) -> np.ndarray:

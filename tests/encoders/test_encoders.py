@@ -30,7 +30,7 @@ def shape_crop(kind: str, colour, size=(90, 120), seed=0, bg=(200, 190, 170)) ->
 
 def test_default_shape_norm_determinism():
     enc = get_encoder("default")
-    assert enc.id == "default-phog-hsv-v1" and enc.dim == 512
+    assert enc.id == "default-silhouette-v2" and enc.dim == 512
     rng = np.random.default_rng(1)
     ims = [
         rng.integers(0, 255, (int(rng.integers(1, 80)), int(rng.integers(1, 80)), 3), dtype=np.uint8)
@@ -80,7 +80,7 @@ def test_default_colour_separates_same_shape():
 
 def test_default_config_changes_id():
     e = DefaultEncoder(DefaultEncoderConfig(orientations=8))
-    assert e.id.startswith("default-phog-hsv-v1:") and e.dim == 8 * 21 + 4 + 256
+    assert e.id.startswith("default-silhouette-v2:") and e.dim == 512 - 4 * 21
     assert e.encode([shape_crop("bar", (1, 2, 3))]).shape == (1, e.dim)
     with pytest.raises(UserError, match="unknown encoder"):
         get_encoder("resnet")
