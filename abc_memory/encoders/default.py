@@ -1,41 +1,40 @@
-"""The weight-free default encoder: silhouette shape first (pose-normalised), a little colour.
+"""The weight-free default encoder: image PHOG plus pose-normalised silhouette shape, a little colour.
 
 Why this descriptor. Robo-ABC retrieves, for a new object, memories of objects
 that are *held the same way*: similar outline and parts (handle, blade, rim). In
 the data this project sees, an object's colour says little about its category (it
 varies per instance), while the silhouette (an elongated tool with a handle, a
-round container, a stemmed glass) says a lot. Without learned features we describe
-the silhouette with classical, cheap, deterministic measurements. Details:
+round container, a stemmed glass) says a lot. v1 (``phog-hsv``) gave colour 40 %
+of the similarity, so a hammer pulled cups before the knife. v2 keeps v1's image
+PHOG (which also favours memories lying the same way as the target, what the
+correspondence step likes) and replaces most of the colour by classical, cheap,
+deterministic silhouette measurements. Details:
 
 * the crop is padded to a square by edge replication and resized to ``size`` x
   ``size``;
-* foreground: the colour distance of every pixel to the crop's border colours
-  (the crop has a margin of table around the object), Otsu-thresholded,
-  cleaned by a morphological opening and kept to the connected components that
-  touch the crop's central region (a textured table's blobs on the border drop
-  out); if that finds too little or too much, a centred ellipse of the crop stands in;
-* pose normalisation: the mask's principal axis is turned horizontal and the
-  mask flipped so that its heavier end (by third moment) lies to the right and
-  its heavier side down, so a hammer lying at any in-plane angle describes like
-  any other hammer; the aligned mask is cropped to its box and resized keeping
-  its aspect ratio;
-* shape blocks (each L2-normalised and weighted, see below):
-
-  - ``hog``: oriented gradients of the aligned, slightly blurred mask over a
-    4x4 / 2x2 / 1x1 pyramid (``orientations`` bins) -- the outline's parts;
-  - ``profile``: the mask's thickness along the major axis (``profile_bins``), and
-    its upper and lower extents separately -- where the handle is and where the head is;
-  - ``radial``: the distance from the centroid to the outline over
-    ``radial_bins`` angles from the major axis -- round vs elongated vs pronged;
-  - ``scalars``: elongation (log axis ratio), solidity, extent, fill of the
-    ellipse, the log Hu moments 1-4 and the crop's log aspect ratio, each softly
-    binned (``scalar_bins`` Gaussian bins) so the cosine compares them;
-
-* ``colour``: a joint H x S x V histogram of the foreground pixels (``hsv_bins``),
+* ``appearance``: v1's PHOG -- unsigned gradient orientations of the strongest
+  colour channel, magnitudes minus a noise floor, ``orientations`` bins over a
+  4x4 / 2x2 / 1x1 pyramid, each level L2-normalised, square-rooted;
+* foreground: GrabCut (3 iterations, OpenCV's RNG seeded so it is deterministic)
+  initialised with the crop's box (the crop carries a margin of table around the
+  object), opened, components under a tenth of the largest dropped; a centred
+  ellipse stands in when it finds almost nothing;
+* pose normalisation: the mask's principal axis is turned horizontal and the mask
+  flipped so that its heavier end (third moment) lies to the right and its heavier
+  side down, so a hammer lying at any in-plane angle describes like any other
+  hammer; the turned mask is cropped to its box and scaled keeping its aspect;
+* silhouette blocks: ``hog`` (gradients of the turned, blurred mask, 2x2 / 1x1),
+  ``pose`` (the same of the mask as it lies), ``profile`` (thickness, upper and
+  lower extent along the major axis, ``profile_bins``: where the handle and the
+  head are), ``radial`` (centroid-to-outline distance over ``radial_bins`` angles
+  from the major axis, mirror-symmetrised: round vs elongated vs pronged) and
+  ``scalars`` (elongation, solidity, extent, ellipse fill, log Hu moments 1-4, the
+  crop's log aspect ratio, each softly binned into ``scalar_bins``);
+* ``colour``: a joint H x S x V histogram (``hsv_bins``) of the foreground pixels,
   square-rooted (Hellinger), with a small weight;
 * each block is L2-normalised and scaled by the square root of its weight, so the
   cosine of two vectors is the weighted mean of the block cosines. Dimension:
-  12 x 21 + 3 x 24 + 32 + 9 x 8 + 8 x 4 x 2 + 20 = 512.
+  12 x (21 + 5 + 5) + 3 x 16 + 24 + 9 x 4 + 8 x 2 x 2 = 512.
 """
 
 from __future__ import annotations
@@ -57,25 +56,35 @@ N_SCALARS = 9
 class DefaultEncoderConfig:
     size: int = 64
     orientations: int = 12
-    pyramid: tuple[int, ...] = (4, 2, 1)
-    profile_bins: int = 24
-    radial_bins: int = 32
-    scalar_bins: int = 8
-    hsv_bins: tuple[int, int, int] = (8, 4, 2)
+    #: pyramid of the HOG of the crop's image gradients (appearance, as it lies)
+    appearance_pyramid: tuple[int, ...] = (4, 2, 1)
+    #: pyramid of the HOG of the turned silhouette
+    silhouette_pyramid: tuple[int, ...] = (2, 1)
+    #: pyramid of the HOG of the silhouette as it lies in the crop (not turned): its pose
+    pose_pyramid: tuple[int, ...] = (2, 1)
+    profile_bins: int = 16
+    radial_bins: int = 24
+    scalar_bins: int = 4
+    hsv_bins: tuple[int, int, int] = (8, 2, 2)
     #: zero padding so that the dimension stays a round 512
-    pad: int = 20
-    hog_weight: float = 0.3
-    profile_weight: float = 0.25
-    radial_weight: float = 0.15
-    scalar_weight: float = 0.2
-    colour_weight: float = 0.1
-    #: a pixel is foreground when its colour distance to the border exceeds at least this (0-255 scale)
-    min_contrast: float = 18.0
+    pad: int = 0
+    appearance_weight: float = 0.45
+    hog_weight: float = 0.107
+    pose_weight: float = 0.107
+    profile_weight: float = 0.09
+    radial_weight: float = 0.055
+    scalar_weight: float = 0.07
+    colour_weight: float = 0.12
+    #: gradient magnitudes (Sobel, intensities in [0, 1]) below this are sensor noise, not shape
+    gradient_floor: float = 0.1
+    #: GrabCut's rectangle: the crop inset by this fraction per side (crops carry a margin around the box)
+    rect_inset: float = 0.06
+    grabcut_iters: int = 3
 
     @property
     def dim(self) -> int:
-        cells = sum(g * g for g in self.pyramid)
         h, s, v = self.hsv_bins
+        cells = sum(g * g for p in (self.appearance_pyramid, self.silhouette_pyramid, self.pose_pyramid) for g in p)
         return (self.orientations * cells + 3 * self.profile_bins + self.radial_bins
                 + N_SCALARS * self.scalar_bins + h * s * v + self.pad)
 
@@ -89,10 +98,10 @@ class DefaultEncoder(Encoder):
         self.config = config
         self.batch_size = int(batch_size)
         self.dim = config.dim
-        if config.size % max(config.pyramid) != 0:
-            raise ValueError(
-                f"size {config.size} must be a multiple of the finest pyramid grid {max(config.pyramid)}"
-            )
+        self._finest = max(max(p) for p in (config.appearance_pyramid, config.silhouette_pyramid,
+                                             config.pose_pyramid))
+        if config.size % self._finest != 0:
+            raise ValueError(f"size {config.size} must be a multiple of the finest pyramid grid {self._finest}")
         base = f"default-{DESCRIPTOR}-{VERSION}"
         if config != DefaultEncoderConfig():
             digest = hashlib.sha256(json.dumps(asdict(config), sort_keys=True).encode()).hexdigest()[:8]
@@ -100,7 +109,7 @@ class DefaultEncoder(Encoder):
         self.id = base
         s = config.size
         yy, xx = np.mgrid[0:s, 0:s].astype(np.float32)
-        finest = max(config.pyramid)
+        finest = self._finest
         cell = s // finest
         self._cell_index = ((yy // cell) * finest + (xx // cell)).astype(np.int64).ravel()
         c = (s - 1) / 2
@@ -115,39 +124,42 @@ class DefaultEncoder(Encoder):
         top, left = (side - h) // 2, (side - w) // 2
         sq = cv2.copyMakeBorder(rgb, top, side - h - top, left, side - w - left, cv2.BORDER_REPLICATE)
         interp = cv2.INTER_AREA if side > self.config.size else cv2.INTER_LINEAR
-        return cv2.resize(sq, (self.config.size, self.config.size), interpolation=interp)
+        f = self.config.size / side
+        rect = (int(round(left * f)), int(round(top * f)), int(round(w * f)), int(round(h * f)))
+        return cv2.resize(sq, (self.config.size, self.config.size), interpolation=interp), rect
 
-    def _mask(self, img: np.ndarray) -> np.ndarray:
-        """Foreground mask (uint8 0/1) from the colour distance to the border pixels."""
+    def _mask(self, img: np.ndarray, rect: tuple[int, int, int, int]) -> np.ndarray:
+        """Foreground mask (uint8 0/1): GrabCut inside the crop's box (the crop has a margin of table)."""
         import cv2
 
-        s = self.config.size
-        lab = cv2.cvtColor(cv2.GaussianBlur(img, (3, 3), 0), cv2.COLOR_RGB2LAB).astype(np.float32)
-        b = 2
-        border = np.concatenate([lab[:b].reshape(-1, 3), lab[-b:].reshape(-1, 3),
-                                 lab[:, :b].reshape(-1, 3), lab[:, -b:].reshape(-1, 3)])
-        # distance to the nearest of a few border colours (a textured table has several)
-        refs = np.concatenate([np.median(border, axis=0)[None], border[:: max(1, len(border) // 48)]])
-        d = np.min(np.linalg.norm(lab.reshape(-1, 1, 3) - refs[None], axis=2), axis=1).reshape(s, s)
-        d8 = np.clip(d * (255.0 / max(float(d.max()), 1e-6)), 0, 255).astype(np.uint8)
-        thr, _ = cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-        thr_abs = max(thr * float(d.max()) / 255.0, self.config.min_contrast)
-        m = (d > thr_abs).astype(np.uint8)
+        cfg = self.config
+        s = cfg.size
+        x, y, w, h = rect
+        inset = cfg.rect_inset
+        rx, ry = int(round(x + inset * w)), int(round(y + inset * h))
+        rw, rh = max(2, int(round(w * (1 - 2 * inset)))), max(2, int(round(h * (1 - 2 * inset))))
+        m = np.zeros((s, s), np.uint8)
+        if min(w, h) >= 8:
+            gc = np.zeros((s, s), np.uint8)
+            bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+            cv2.setRNGSeed(0)  # GrabCut's GMM initialisation draws from OpenCV's RNG: keep it deterministic
+            try:
+                cv2.grabCut(img, gc, (rx, ry, rw, rh), bgd, fgd, cfg.grabcut_iters, cv2.GC_INIT_WITH_RECT)
+                m = ((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)).astype(np.uint8)
+            except cv2.error:
+                m = np.zeros((s, s), np.uint8)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
         n, lab_cc, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-        if n > 1:
-            q0, q1 = s // 4, s - s // 4
-            centre = lab_cc[q0:q1, q0:q1]
-            keep = np.zeros(n, bool)
-            keep[np.unique(centre[centre > 0])] = True
-            if not keep.any():
-                keep[1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))] = True
-            keep[0] = False
+        if n > 2:
+            # keep the components of at least a tenth of the largest one
+            areas = stats[1:, cv2.CC_STAT_AREA]
+            keep = np.concatenate([[False], areas >= 0.1 * areas.max()])
             m = keep[lab_cc].astype(np.uint8)
         area = int(m.sum())
-        if area < 0.02 * s * s or area > 0.92 * s * s:
-            m = self._fallback.copy()
+        if area < 0.01 * s * s:
+            m = np.zeros((s, s), np.uint8)
+            cx, cy = x + w / 2, y + h / 2
+            cv2.ellipse(m, (int(cx), int(cy)), (max(1, int(rw / 2)), max(1, int(rh / 2))), 0, 0, 360, 1, -1)
         return m
 
     def _align(self, m: np.ndarray):
@@ -183,36 +195,56 @@ class DefaultEncoder(Encoder):
         elong = float(np.sqrt(max(evals[1], 1e-6) / max(evals[0], 1e-6)))
         return np.ascontiguousarray(a), elong
 
-    def _hog(self, a: np.ndarray) -> np.ndarray:
+    def _hog(self, a: np.ndarray, pyramid: tuple[int, ...], fit: bool = True) -> np.ndarray:
+        """Oriented gradients of a (blurred) mask over a spatial pyramid; ``fit``: scale it to the frame first."""
         import cv2
 
         cfg = self.config
         s = cfg.size
-        h, w = a.shape
-        scale = (s - 4) / max(h, w)
-        nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
-        small = cv2.resize(a, (nw, nh), interpolation=cv2.INTER_AREA)
-        canvas = np.zeros((s, s), np.float32)
-        t, left = (s - nh) // 2, (s - nw) // 2
-        canvas[t:t + nh, left:left + nw] = small
+        if fit:
+            h, w = a.shape
+            scale = (s - 4) / max(h, w)
+            nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
+            small = cv2.resize(a, (nw, nh), interpolation=cv2.INTER_AREA)
+            canvas = np.zeros((s, s), np.float32)
+            t, left = (s - nh) // 2, (s - nw) // 2
+            canvas[t:t + nh, left:left + nw] = small
+        else:
+            canvas = a.astype(np.float32)
         f = cv2.GaussianBlur(canvas, (5, 5), 1.0)
         gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
         gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
-        mag = np.sqrt(gx * gx + gy * gy).ravel()
-        theta = np.mod(np.arctan2(gy, gx), np.pi).ravel()
-        nb = cfg.orientations
+        return self._pyramid(np.sqrt(gx * gx + gy * gy).ravel(), np.arctan2(gy, gx).ravel(), pyramid)
+
+    def _appearance(self, img: np.ndarray) -> np.ndarray:
+        """PHOG of the image: gradients of the strongest colour channel (Dalal & Triggs) minus a noise floor."""
+        import cv2
+
+        f = img.astype(np.float32) / 255.0
+        gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
+        k = np.argmax(gx * gx + gy * gy, axis=2)[..., None]
+        gx = np.take_along_axis(gx, k, 2)[..., 0]
+        gy = np.take_along_axis(gy, k, 2)[..., 0]
+        mag = np.maximum(np.sqrt(gx * gx + gy * gy) - self.config.gradient_floor, 0.0).ravel()
+        return np.sqrt(self._pyramid(mag, np.arctan2(gy, gx).ravel(), self.config.appearance_pyramid))
+
+    def _pyramid(self, mag: np.ndarray, angle: np.ndarray, pyramid: tuple[int, ...]) -> np.ndarray:
+        """Unsigned orientation histograms (linear interpolation) over a spatial pyramid, each level L2-normalised."""
+        nb = self.config.orientations
+        theta = np.mod(angle, np.pi)
         pos = theta / np.pi * nb - 0.5
         lo = np.floor(pos)
         frac = (pos - lo).astype(np.float32)
         lo = lo.astype(np.int64) % nb
         hi = (lo + 1) % nb
-        finest = max(cfg.pyramid)
+        finest = self._finest
         ncell = finest * finest
         hist = np.bincount(self._cell_index * nb + lo, weights=mag * (1 - frac), minlength=ncell * nb)
         hist += np.bincount(self._cell_index * nb + hi, weights=mag * frac, minlength=ncell * nb)
         grid = hist.reshape(finest, finest, nb)
         levels = []
-        for g in cfg.pyramid:
+        for g in pyramid:
             k = finest // g
             levels.append(_unit(grid.reshape(g, k, g, k, nb).sum(axis=(1, 3)).ravel()))
         return np.concatenate(levels)
@@ -299,11 +331,13 @@ class DefaultEncoder(Encoder):
         """The descriptor of one RGB crop (not yet globally normalised)."""
         cfg = self.config
         h, w = rgb.shape[:2]
-        img = self._prepare(rgb)
-        m = self._mask(img)
+        img, rect = self._prepare(rgb)
+        m = self._mask(img, rect)
         a, elong = self._align(m)
         blocks = [
-            (self._hog(a), cfg.hog_weight),
+            (self._appearance(img), cfg.appearance_weight),
+            (self._hog(a, cfg.silhouette_pyramid), cfg.hog_weight),
+            (self._hog(m, cfg.pose_pyramid, fit=False), cfg.pose_weight),
             (self._profile(a), cfg.profile_weight),
             (self._radial(m), cfg.radial_weight),
             (self._scalars(m, a, elong, w / h), cfg.scalar_weight),

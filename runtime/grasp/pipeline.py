@@ -129,7 +129,6 @@ class ScenePipeline:
 
     def run(self, scene_dir, video_path=None, frame_path=None, candidates=None, point_source=None) -> GraspOutcome:
         from abc_memory.synth.scenes import load_scene
-
         from runtime.sim.scene import GraspScene
 
         cfg = self.config

@@ -80,7 +80,7 @@ def test_default_colour_separates_same_shape():
 
 def test_default_config_changes_id():
     e = DefaultEncoder(DefaultEncoderConfig(orientations=8))
-    assert e.id.startswith("default-silhouette-v2:") and e.dim == 512 - 4 * 21
+    assert e.id.startswith("default-silhouette-v2:") and e.dim == 512 - 4 * 31
     assert e.encode([shape_crop("bar", (1, 2, 3))]).shape == (1, e.dim)
     with pytest.raises(UserError, match="unknown encoder"):
         get_encoder("resnet")
