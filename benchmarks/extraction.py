@@ -37,10 +37,13 @@ sys.path.insert(0, str(ROOT))
 
 DEFAULT_CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan",
                       "wine_glass", "spatula"]
-# Categories whose ground-truth affordance masks were found wrong when this benchmark was written
-# (articulated objects: the mask marks the cabinet/door rim, not the handle; see the .md). Their
-# records are scored like the others; the figures are also given without them.
-GT_SUSPECT = ["drawer", "door_handle"]
+# Categories whose ground-truth affordance masks are suspect; their records are scored like the
+# others and the figures are also given without them. The drawer / door_handle masks that marked the
+# cabinet / door rim were fixed in abc_memory.synth (clips generated before the fix are stale).
+GT_SUSPECT: list[str] = []
+# The defaults before the 2026-12 tuning (``--compare-previous`` builds the precomputed detectors with
+# these too, in the same run, as ``<detector>@previous``).
+PREVIOUS_DEFAULTS = {"postprocess": {"snap_inset_px": 3.0, "snap_min_fragment_px": 0}}
 GOALS = {
     "precomputed": {"hit_rate": 0.95, "yield": 0.95},
     "builtin": {"hit_rate": 0.85, "yield": 0.85},
@@ -105,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--detectors", nargs="+", default=["jsonl", "hoa", "builtin"])
     ap.add_argument("--name", default="extraction")
     ap.add_argument("--sheets", action="store_true", help="also write a contact sheet per category (work folder)")
+    ap.add_argument("--compare-previous", action="store_true",
+                    help="also build jsonl/hoa with PREVIOUS_DEFAULTS (reported as <detector>@previous)")
     ap.add_argument("--gt-suspect", nargs="*", default=GT_SUSPECT,
                     help="categories also left out in the 'without suspect ground truth' figures")
     args = ap.parse_args(argv)
@@ -124,6 +129,11 @@ def main(argv: list[str] | None = None) -> int:
     specs = [s for s in resolve_sources([clips_root]) if s.gt_category() in set(args.categories)]
     encoder = get_encoder("default")
     config = BuildConfig(seed=args.seed)
+    runs = [(det, det, config) for det in args.detectors]  # (label, detector, config)
+    if args.compare_previous:
+        prev = previous_config(config)
+        runs += [(f"{det}@previous", det, prev) for det in args.detectors if det != "builtin"]
+    labels = [label for label, _, _ in runs]
 
     per_det: dict[str, list[dict]] = defaultdict(list)
     per_det_cat: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
@@ -144,9 +154,9 @@ def main(argv: list[str] | None = None) -> int:
         gt_events_cat[cat] += n_ev
         gt = load_clip_gt(spec.clip_dir)
         decode_s.append(plain_decode(spec.path))
-        for det in args.detectors:
+        for det, detector, cfg in runs:
             t = time.perf_counter()
-            res = build_clip(spec, cat, detector=det, encoder=encoder, config=config)
+            res = build_clip(spec, cat, detector=detector, encoder=encoder, config=cfg)
             build_s[det].append(time.perf_counter() - t)
             for k, v in res.timings.items():
                 stage_s[det][k].append(v)
@@ -157,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.sheets and det == "jsonl":
                 sheets[cat].extend(res.records)
         print(f"[{i + 1}/{len(specs)}] {cat} {spec.clip_dir.name}: "
-              + ", ".join(f"{d} {per_det[d][-1]['hits']}/{per_det[d][-1]['records']}/{n_ev}" for d in args.detectors))
+              + ", ".join(f"{d} {per_det[d][-1]['hits']}/{per_det[d][-1]['records']}/{n_ev}" for d in labels))
 
     results: dict = {
         "benchmark": "extraction",
@@ -168,10 +178,12 @@ def main(argv: list[str] | None = None) -> int:
         "gt_events": gt_events_total,
         "encoder_id": encoder.id,
         "config_hash": config_hash(config),
+        "previous_config_hash": config_hash(previous_config(config)) if args.compare_previous else None,
+        "previous_defaults": PREVIOUS_DEFAULTS if args.compare_previous else None,
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
         "detectors": {},
     }
-    for det in args.detectors:
+    for det in labels:
         d = summarise(per_det[det], gt_events_total)
         d["by_category"] = {c: summarise(rows, gt_events_cat[c]) for c, rows in sorted(per_det_cat[det].items())}
         keep = [c for c in per_det_cat[det] if c not in set(args.gt_suspect)]
@@ -186,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
     dec = statistics.mean(decode_s)
     pre = [d for d in ("jsonl", "hoa") if d in args.detectors]
     thr = {"decode_seconds_per_clip": round(dec, 4)}
-    for det in args.detectors:
+    for det in labels:
         thr[f"{det}_seconds_per_clip"] = results["detectors"][det]["seconds_per_clip"]
         thr[f"{det}_ratio"] = round(results["detectors"][det]["seconds_per_clip"] / dec, 3)
         emb = results["detectors"][det]["stage_seconds_per_clip"].get("embed", 0.0)
@@ -210,6 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.sheets:
         write_sheets(sheets, args.work / "sheets")
     return 0
+
+
+def previous_config(config):
+    """``config`` with the fields of ``PREVIOUS_DEFAULTS`` set back."""
+    from dataclasses import replace
+
+    return replace(config, **{part: replace(getattr(config, part), **fields)
+                              for part, fields in PREVIOUS_DEFAULTS.items()})
 
 
 def write_sheets(sheets: dict, folder: Path) -> None:
@@ -268,9 +288,14 @@ def render_md(r: dict) -> str:
               "- Scoring is strict: a record counts as a hit only when its mean point lies inside the ground-truth "
               "affordance mask of F_c (no tolerance). Misses on thin parts (wine-glass stem, mug-handle root) are "
               "often 1-3 px off the mask.",
-              "- `drawer`, `door_handle`: the synthetic ground truth marks the cabinet / door-frame rim as the "
-              "affordance, not the handle (checked by eye on the masks); the records' points sit on the handle, "
-              "so these categories score 0 whatever the pipeline does. Reported to the synth owner.",
+              "- `drawer`, `door_handle`: their ground-truth masks (which used to mark the cabinet / door rim) "
+              "were fixed in the generator; clips are regenerated in a fresh work folder for this run.",
+              "- `<detector>@previous` rows: same clips and detections, built with the defaults before this "
+              "round (`PREVIOUS_DEFAULTS`, `--compare-previous`).",
+              "- `postprocess.snap_inset_px` (3.0 -> 1.5) was chosen on these clips; the held-out check is "
+              "`extraction_seed1.md` (seed 1, 2 clips per category, jsonl/hoa, `--compare-previous`). "
+              "`skin.fingertip_quantile` and `postprocess.part_coverage` are off by default: neither raised "
+              "the hit rate on either seed.",
               "- `cup`: a side grip seen from above puts the fingers over the cup's opening in the image, and the "
               "ground truth excludes the opening; the mean of the skin pixels lands there (a 2-D limit of the "
               "paper's method).",

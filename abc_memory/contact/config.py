@@ -67,6 +67,10 @@ class SkinConfig:
     # ... only when at least this share of the hand box lies inside the object box (objects larger
     # than the hand); around smaller objects the object box already cuts the hand down.
     fingertip_min_hand_inside: float = 0.8
+    # The wrist side is the hand-box edge with the forearm's skin just outside it (a strip this many
+    # px wide); False, or no such edge: the frame border / the hand -> object direction below.
+    wrist_from_skin: bool = True
+    wrist_strip_px: int = 2
     # A hand-box edge this close to the frame border is where the arm enters (the wrist side).
     wrist_border_px: float = 2.0
     # Weight of the hand -> object direction against the away-from-border direction (0..1).
@@ -142,7 +146,19 @@ class PostprocessConfig:
     support_ring_px: int = 8
     support_min_pixels: int = 30
     support_min_points: int = 3
-    snap_inset_px: float = 3.0
+    # Was 3.0: a thin held part (a drawer or knife handle, 2-4 px across) then could not keep the
+    # mean, which moved onto the wide part beside it; 1.5 measured best on two benchmark seeds
+    # (benchmarks/results/extraction.md, ``@previous`` rows).
+    snap_inset_px: float = 1.5
+    # Support fragments (connected) smaller than this are no snap target: with the smaller inset,
+    # bits of table texture that pass the colour test could otherwise catch the mean. 0 = off.
+    snap_min_fragment_px: int = 30
+    # Not in the paper (needs ``object_support``): keep the mapped points on the object colours
+    # that the hand's footprint (points grown by ``part_footprint_px``) covers to at least this
+    # share, i.e. the part the hand holds rather than the rest of the object it lies over
+    # (see postprocess.covered_part). 0 = off.
+    part_coverage: float = 0.0
+    part_footprint_px: int = 2
 
 
 @dataclass(frozen=True)

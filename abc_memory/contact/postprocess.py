@@ -11,6 +11,8 @@ Not in the paper (``object_support``, on by default): detector boxes are loose
 and a side grip puts skin beside the object, so the mean can fall just off it. A
 colour model of F_c separates the object's pixels from the table around its box;
 mapped points off the object are dropped and a mean still off it moves onto it.
+Optional, off by default (``part_coverage``): keep only the points on the colours the
+hand's footprint hides almost entirely (the held part, see ``covered_part``).
 """
 
 from __future__ import annotations
@@ -95,14 +97,57 @@ def keep_on_object(points: np.ndarray, support: np.ndarray, origin: tuple, confi
     return points[on] if on.sum() >= config.support_min_points else points
 
 
+def covered_part(points: np.ndarray, bgr: np.ndarray, support: np.ndarray, origin: tuple,
+                 config: PostprocessConfig) -> np.ndarray:
+    """The mapped points that lie on colours the hand hid almost entirely at F_j, if enough do.
+
+    Not in the paper. The mapped skin points mark, in F_c, the footprint of the hand of F_j
+    (each point grown by ``part_footprint_px``). A part the hand holds (a drawer handle, a knife
+    handle) is mostly under that footprint, while the rest of the object (the drawer front,
+    the blade) is mostly outside it. Colours (``support_bins`` levels per channel) of the object's
+    support with at least ``part_coverage`` of their pixels under the footprint are the held
+    part's; the points on them are kept when at least ``support_min_points`` are, else all points.
+    """
+    if config.part_coverage <= 0 or support.size == 0 or support.sum() < config.support_min_pixels:
+        return points
+    h, w = support.shape
+    x0, y0 = origin
+    roi = bgr[y0 : y0 + h, x0 : x0 + w]
+    q = (roi.astype(np.int32) * config.support_bins) // 256
+    b = config.support_bins
+    code = (q[..., 0] * b + q[..., 1]) * b + q[..., 2]
+    p = np.floor(np.asarray(points, np.float64).reshape(-1, 2) - np.array(origin)).astype(int)
+    ok = (p[:, 0] >= 0) & (p[:, 0] < w) & (p[:, 1] >= 0) & (p[:, 1] < h)
+    foot = np.zeros((h, w), np.uint8)
+    foot[p[ok, 1], p[ok, 0]] = 1
+    r = int(config.part_footprint_px)
+    if r > 0:
+        foot = cv2.dilate(foot, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    foot = foot.astype(bool) & support
+    n_all = np.bincount(code[support], minlength=b**3)
+    n_under = np.bincount(code[foot], minlength=b**3)
+    covered = n_under >= config.part_coverage * np.maximum(n_all, 1)
+    covered &= n_all > 0
+    on = np.zeros(len(p), bool)
+    on[ok] = covered[code[p[ok, 1], p[ok, 0]]] & support[p[ok, 1], p[ok, 0]]
+    return points[on] if on.sum() >= config.support_min_points else points
+
+
 def snap_to_object(mean: np.ndarray, support: np.ndarray, origin: tuple, config: PostprocessConfig) -> np.ndarray:
     """``mean`` moved to the nearest support pixel at least ``snap_inset_px`` inside the support.
 
     The inset is capped at half the support's largest inner distance, so thin objects
-    (a fork's handle) keep a target; a mean already that deep inside stays put.
+    (a fork's handle) keep a target; a mean already that deep inside stays put. Support
+    fragments smaller than ``snap_min_fragment_px`` are no target (0: all are).
     """
     if support.sum() < config.support_min_pixels:
         return mean
+    if config.snap_min_fragment_px > 0:  # drop table texture that passed the colour test
+        _, lab, stats, _ = cv2.connectedComponentsWithStats(support.astype(np.uint8), connectivity=8)
+        big = stats[:, cv2.CC_STAT_AREA] >= config.snap_min_fragment_px
+        big[0] = False
+        if big[1:].any():
+            support = big[lab]
     dist = cv2.distanceTransform(np.pad(support, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
     inset = min(config.snap_inset_px, 0.5 * float(dist.max()))
     p = np.floor(np.asarray(mean, np.float64) - np.array(origin)).astype(int)
@@ -139,6 +184,7 @@ def postprocess(
     if config.object_support:
         support, origin = object_support(clear_bgr, object_box, config)
         pts = keep_on_object(pts, support, origin, config)
+        pts = covered_part(pts, clear_bgr, support, origin, config)
         mean = snap_to_object(pts.mean(axis=0), support, origin, config)
     else:
         mean = pts.mean(axis=0)

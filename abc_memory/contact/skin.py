@@ -16,6 +16,11 @@ Fallbacks (``SkinConfig.fallback``) when the region holds fewer than
 ``min_skin_pixels`` skin pixels: grow the region by ``dilate_px`` and retry; then
 either take the region's centre as the single contact point (``dilate_then_centre``)
 or reject the event (``no_skin_pixels``).
+
+Optional, off by default (``fingertip_quantile``): when the hand box lies inside a large
+object's box, keep only the skin pixels at the fingertip end (``fingertip_pixels``; the wrist
+side is where the forearm leaves the hand box, else the frame border, else opposite the
+object).
 """
 
 from __future__ import annotations
@@ -159,7 +164,7 @@ def contact_points(
         m = model.mask(region)
         ys, xs = np.nonzero(m)
         if len(xs) >= config.min_skin_pixels:
-            xs, ys = fingertip_pixels(xs + x1 + 0.5, ys + y1 + 0.5, hand_box, object_box, (h, w), config)
+            xs, ys = fingertip_pixels(xs + x1 + 0.5, ys + y1 + 0.5, hand_box, object_box, (h, w), config, model)
             xs, ys = xs - x1 - 0.5, ys - y1 - 0.5
             n = min(config.n_contact_points, len(xs))
             pick = rng.choice(len(xs), size=n, replace=False)
@@ -180,14 +185,49 @@ def contact_points(
     )
 
 
-def finger_direction(hand_box: Box, object_box: Box, shape: tuple[int, int], config: SkinConfig) -> np.ndarray | None:
+def wrist_direction(model: SkinModel, hand_box: Box, shape: tuple[int, int], config: SkinConfig) -> np.ndarray | None:
+    """Unit vector away from the hand-box edge the forearm leaves through, or None.
+
+    The box holds the hand; the forearm goes on past one edge, so the strip of
+    ``wrist_strip_px`` just outside that edge is skin along the forearm's width, while outside
+    the fingertip edges lies object or table. The outside strip with the most skin, if it holds
+    ``min_skin_pixels``, is the wrist side.
+    """
+    h, w = shape
+    x1, y1, x2, y2 = _int_box(hand_box, w, h)
+    k = max(1, int(config.wrist_strip_px))
+    if x2 <= x1 or y2 <= y1:
+        return None
+    strips = {
+        (1.0, 0.0): (max(0, x1 - k), y1, x1, y2),  # skin left of the box -> fingers point right
+        (-1.0, 0.0): (x2, y1, min(w, x2 + k), y2),
+        (0.0, 1.0): (x1, max(0, y1 - k), x2, y1),
+        (0.0, -1.0): (x1, y2, x2, min(h, y2 + k)),
+    }
+    counts = {d: int(model.mask(r).sum()) if r[2] > r[0] and r[3] > r[1] else 0 for d, r in strips.items()}
+    best = max(counts, key=lambda d: (counts[d], d))
+    if counts[best] < config.min_skin_pixels:
+        return None
+    return np.array(best)
+
+
+def finger_direction(
+    hand_box: Box, object_box: Box, shape: tuple[int, int], config: SkinConfig, model: SkinModel | None = None
+) -> np.ndarray | None:
     """Unit vector from the wrist towards the fingertips in image pixels, or None when unknown.
+
+    With ``wrist_from_skin`` and a skin model, the edge the forearm leaves through (``wrist_direction``)
+    decides; otherwise the frame border and the reach below.
 
     The arm enters the frame where the hand box touches the frame border (within
     ``wrist_border_px``): the fingers point away from those borders. Without a border the hand
     reaches towards the object: the direction is hand-box centre -> object-box centre.
     ``finger_direction_mix`` blends the two when both exist (0 = border only, 1 = object only).
     """
+    if config.wrist_from_skin and model is not None:
+        d = wrist_direction(model, hand_box, shape, config)
+        if d is not None:
+            return d
     h, w = shape
     m = config.wrist_border_px
     border = np.zeros(2)
@@ -216,7 +256,8 @@ def finger_direction(hand_box: Box, object_box: Box, shape: tuple[int, int], con
 
 
 def fingertip_pixels(
-    xs: np.ndarray, ys: np.ndarray, hand_box: Box, object_box: Box, shape: tuple[int, int], config: SkinConfig
+    xs: np.ndarray, ys: np.ndarray, hand_box: Box, object_box: Box, shape: tuple[int, int], config: SkinConfig,
+    model: SkinModel | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The skin pixels at the fingertip end of the contact region (``fingertip_quantile``).
 
@@ -235,7 +276,7 @@ def fingertip_pixels(
     hand_area = max((hand_box[2] - hand_box[0]) * (hand_box[3] - hand_box[1]), 1e-9)
     if inter is None or (inter[2] - inter[0]) * (inter[3] - inter[1]) / hand_area < config.fingertip_min_hand_inside:
         return xs, ys  # the object box already cuts the hand down to where it touches
-    d = finger_direction(hand_box, object_box, shape, config)
+    d = finger_direction(hand_box, object_box, shape, config, model)
     if d is None:
         return xs, ys
     proj = xs * d[0] + ys * d[1]
