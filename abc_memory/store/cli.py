@@ -45,6 +45,10 @@ def _open(args, readonly=True):
 
 
 def _cell(v) -> str:
+    from datetime import datetime
+
+    if isinstance(v, datetime):
+        return v.isoformat(sep=" ", timespec="seconds")
     if isinstance(v, (bytes, bytearray)):
         return f"<{len(v)} bytes>"
     if isinstance(v, float):
