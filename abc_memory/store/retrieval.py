@@ -20,12 +20,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from abc_memory.errors import StoreError
+from abc_memory.store.sql import sql_list
 
 _INTERNAL = ("_file", "_row", "_ord")
-
-
-def _sql_list(paths) -> str:
-    return "[" + ", ".join("'" + str(p).replace("'", "''") + "'" for p in paths) + "]"
 
 
 def topk_rows(scores: np.ndarray, k: int) -> np.ndarray:
@@ -98,7 +95,7 @@ class VectorIndex:
             t = self._con.sql(
                 f"SELECT * EXCLUDE (crop, embedding), embedding::FLOAT[{dim}] AS embedding, "
                 f"filename AS _file, file_row_number AS _row "
-                f"FROM read_parquet({_sql_list(parts)}, filename = true, file_row_number = true)"
+                f"FROM read_parquet({sql_list(parts)}, filename = true, file_row_number = true)"
             ).to_arrow_table()
             emb = t.column("embedding").combine_chunks()
             flat = emb.values.to_numpy(zero_copy_only=False)

@@ -13,10 +13,14 @@ from abc_memory.store.schema import REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
 VIEWS_SQL = Path(__file__).resolve().parents[2] / "warehouse" / "views.sql"
 
 
+def sql_list(paths) -> str:
+    """A DuckDB list literal of file paths, quoted."""
+    return "[" + ", ".join("'" + str(p).replace("'", "''") + "'" for p in paths) + "]"
+
+
 def _source(con, name: str, parts, schema: pa.Schema) -> str:
     if parts:
-        files = ", ".join("'" + str(p).replace("'", "''") + "'" for p in parts)
-        return f"read_parquet([{files}], union_by_name = true)"
+        return f"read_parquet({sql_list(parts)}, union_by_name = true)"
     con.register(f"_empty_{name}", schema.empty_table())
     return f"_empty_{name}"
 
