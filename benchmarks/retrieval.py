@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
 from common import WORK, machine, pct, write_results  # noqa: E402
 
 from abc_memory.store import MemoryStore  # noqa: E402

@@ -1,4 +1,4 @@
-"""Shared helpers for the benchmark scripts: percentiles, machine description, JSON + Markdown output."""
+"""Shared helpers for the benchmark scripts (not a benchmark): percentiles, machine description, JSON + Markdown output."""
 
 from __future__ import annotations
 
@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-RESULTS = Path(__file__).resolve().parent / "results"
-WORK = Path(__file__).resolve().parent / "work"
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+WORK = Path(__file__).resolve().parents[1] / "work"
 
 
 def machine() -> dict:
