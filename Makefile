@@ -26,7 +26,7 @@ test-all: $(STAMP)
 	$(BIN)/pytest -m ''
 
 lint: $(STAMP)
-	$(BIN)/ruff check .
+	$(BIN)/ruff check --no-cache .
 
 demo: $(STAMP)
 	$(BIN)/robo-abc demo --out demo_out

@@ -101,7 +101,7 @@ def main(argv=None) -> int:
     os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="robo-abc-bench-prefect-"))
     from prefect.testing.utilities import prefect_test_harness
 
-    from benchmarks.common import machine, write_results
+    from benchmarks.support.common import machine, write_results
     from flows.build_flow import build_memory_flow
 
     work = Path(args.work)
