@@ -40,7 +40,10 @@ class HandConfig:
     thumb_lengths: tuple[float, float, float] = (0.04, 0.032, 0.026)
     thumb_radius: float = 0.0105
     thumb_base: tuple[float, float, float] = (-0.022, -0.036, 0.004)
-    thumb_dir: tuple[float, float, float] = (0.55, -0.83, 0.0)
+    # the open thumb points out of the palm, tilted towards the wrist, and curls towards the knuckles (+x):
+    # it wraps a held bar from the side opposite the fingers, as in a cylindrical power grasp
+    thumb_dir: tuple[float, float, float] = (-0.5, 0.0, 0.87)
+    thumb_curl: tuple[float, float, float] = (1.0, 0.0, 0.0)
     max_flex_deg: float = 100.0
     # where a held bar crosses the palm, as a fraction of the palm half-length from its centre towards the
     # knuckles: deep in the palm (power grasp), so the fingers wrap it and the hand's skin centres on it
@@ -143,7 +146,7 @@ def make_hand(rng: np.random.Generator, side: str = "right", config: HandConfig 
                             config.finger_radii[i] * k))
     tb = config.thumb_base
     td = config.thumb_dir
-    rot = _frame_from_x((td[0], m * td[1], td[2]))
+    rot = _frame_from_x((td[0], m * td[1], td[2]), zhint=tuple(config.thumb_curl))
     chains.append(Chain("thumb", (tb[0] * k, m * tb[1] * k, tb[2] * k), tuple(map(tuple, rot)),
                         tuple(v * k for v in config.thumb_lengths), config.thumb_radius * k))
     return HandModel(

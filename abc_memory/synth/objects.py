@@ -376,7 +376,8 @@ def _bottle(b: _Builder, rng):
     nr, nh = _u(rng, 0.011, 0.015), _u(rng, 0.035, 0.06)
     b.add("neck", "cylinder", (nr, nh), (0, 0, h + sh + nh / 2), color=col, density=300)
     b.add("cap", "cylinder", (nr + 0.002, 0.016), (0, 0, h + sh + nh + 0.008), color=non_skin_color(rng))
-    b.add("label", "cylinder", (r + 0.0015, h * 0.35), (0, 0, h * 0.5), color=non_skin_color(rng), density=50)
+    # the label is part of the body people hold (same part name: it counts in the affordance mask)
+    b.add("body", "cylinder", (r + 0.0015, h * 0.35), (0, 0, h * 0.5), color=non_skin_color(rng), density=50)
     return "body", {"center": [0, 0, h * 0.5], "axis": [0, 0, 1], "radius": r + 0.0015, "length": h * 0.8,
                     "mode": "side"}
 
@@ -386,7 +387,8 @@ def _cup(b: _Builder, rng):
     col = non_skin_color(rng, val=(0.4, 0.95))
     b.add("body", "cylinder", (r, h), (0, 0, h / 2), color=col, density=250)
     b.add("inside", "cylinder", (r * 0.88, 0.002), (0, 0, h + 0.0005), color=(0.12, 0.1, 0.1, 1), density=10)
-    b.add("band", "cylinder", (r + 0.0015, h * 0.25), (0, 0, h * 0.45), color=non_skin_color(rng), density=20)
+    # a decorative band on the body: same part name, so it counts in the affordance mask
+    b.add("body", "cylinder", (r + 0.0015, h * 0.25), (0, 0, h * 0.45), color=non_skin_color(rng), density=20)
     return "body", {"center": [0, 0, h * 0.45], "axis": [0, 0, 1], "radius": r + 0.0015, "length": h * 0.8,
                     "mode": "side"}
 
