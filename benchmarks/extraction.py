@@ -43,7 +43,7 @@ DEFAULT_CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", 
 GT_SUSPECT: list[str] = []
 # The defaults before the 2026-12 tuning (``--compare-previous`` builds the precomputed detectors with
 # these too, in the same run, as ``<detector>@previous``).
-PREVIOUS_DEFAULTS = {"postprocess": {"snap_inset_px": 3.0, "snap_min_fragment_px": 0}}
+PREVIOUS_DEFAULTS = {"postprocess": {"part_coverage": 0.0}}
 GOALS = {
     "precomputed": {"hit_rate": 0.95, "yield": 0.95},
     "builtin": {"hit_rate": 0.85, "yield": 0.85},
@@ -292,13 +292,13 @@ def render_md(r: dict) -> str:
               "were fixed in the generator; clips are regenerated in a fresh work folder for this run.",
               "- `<detector>@previous` rows: same clips and detections, built with the defaults before this "
               "round (`PREVIOUS_DEFAULTS`, `--compare-previous`).",
-              "- `postprocess.snap_inset_px` (3.0 -> 1.5) was chosen on these clips; the held-out check is "
+              "- `postprocess.part_coverage` (0 -> 0.5: keep the points on the colours the hand's footprint "
+              "hides for the most part, i.e. the held part) was chosen on these clips; the held-out check is "
               "`extraction_seed1.md` (seed 1, 2 clips per category, jsonl/hoa, `--compare-previous`). "
-              "`skin.fingertip_quantile` and `postprocess.part_coverage` are off by default: neither raised "
-              "the hit rate on either seed.",
-              "- `cup`: a side grip seen from above puts the fingers over the cup's opening in the image, and the "
-              "ground truth excludes the opening; the mean of the skin pixels lands there (a 2-D limit of the "
-              "paper's method).",
+              "`skin.fingertip_quantile` stays off: it raised the hit rate on neither seed.",
+              "- Synthetic data changes of this round: the hand's thumb opposes the fingers (it used to point "
+              "up along a held cylinder, over a cup's opening or a glass's bowl), and a bottle's label and a "
+              "cup's band are part of the body in the ground truth (they are where people hold them).",
               "- `builtin` figures measure the built-in detector (late contact onset, loose object boxes), not "
               "the extraction: with the same clips and ground-truth boxes the extraction scores the rows above.",
               "- Throughput: `ratio` = build time / plain decode time of the same clip, same run; both include "

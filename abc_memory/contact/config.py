@@ -156,8 +156,9 @@ class PostprocessConfig:
     # Not in the paper (needs ``object_support``): keep the mapped points on the object colours
     # that the hand's footprint (points grown by ``part_footprint_px``) covers to at least this
     # share, i.e. the part the hand holds rather than the rest of the object it lies over
-    # (see postprocess.covered_part). 0 = off.
-    part_coverage: float = 0.0
+    # (see postprocess.covered_part). 0 = off (the paper). 0.5 was chosen on the extraction
+    # benchmark's seed-0 clips and checked on seed 1 (benchmarks/results/extraction*.md).
+    part_coverage: float = 0.5
     part_footprint_px: int = 2
 
 
