@@ -79,6 +79,12 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     res = evaluate(ds, query, EvalConfig(seed=args.seed), progress=True)
     timings["evaluate_s"] = time.perf_counter() - t
+    # Same run, same memory and scenes: the default backend with the paper's variant vote and
+    # similarity (the 5 points only) instead of the object-level ones it uses by default.
+    from runtime.correspondence.default import DefaultBackend, DefaultConfig
+
+    paper_backend = DefaultBackend(DefaultConfig(variant_vote="points", similarity_of="points"))
+    res_paper = evaluate(ds, AffordanceQuery(store, backend=paper_backend), EvalConfig(seed=args.seed, top_k=(5,)))
     out = Path(args.out)
     report_dir = out / "affordance"
     write_report(res, ds, report_dir, title="Affordance benchmark (synthetic, weight-free defaults)")
@@ -118,6 +124,11 @@ def main(argv=None) -> int:
             "box_centre": {g: fig(g, CENTRE) for g in ("seen", "unseen", "overall")},
             "random_in_box": {g: fig(g, RANDOM) for g in ("seen", "unseen", "overall")},
         },
+        "paper_vote": {g: {"n": res_paper["summary"][g][res_paper["main_method"]]["n"],
+                           "sr": res_paper["summary"][g][res_paper["main_method"]]["sr"],
+                           "nss": res_paper["summary"][g][res_paper["main_method"]]["nss"],
+                           "dtm": res_paper["summary"][g][res_paper["main_method"]]["dtm"]}
+                       for g in ("seen", "unseen", "overall")} | {"backend_id": res_paper["backend_id"]},
         "top_k": {str(k): {g: fig(g, f"robo-abc k={k}") for g in ("seen", "unseen", "overall")}
                   for k in res["config"]["top_k"]},
         "per_category": {c: {"seen": d["seen"], "sr": d[main_m]["sr"], "centre_sr": d[CENTRE]["sr"]}
@@ -166,12 +177,18 @@ def markdown(r: dict) -> str:
         "| method | seen SR | seen NSS | seen DTM | unseen SR | unseen NSS | unseen DTM | all SR |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for label, d in ((r["method"], r), ("box centre", r["floors"]["box_centre"]),
+    rows_in = [(r["method"], r)]
+    if "paper_vote" in r:
+        rows_in.append((f"{r['method']}, paper's vote (`{r['paper_vote']['backend_id']}`)", r["paper_vote"]))
+    for label, d in (*rows_in, ("box centre", r["floors"]["box_centre"]),
                      ("random in box", r["floors"]["random_in_box"])):
         rows.append(f"| {label} | {f(d['seen']['sr'])} | {f(d['seen']['nss'])} | {f(d['seen']['dtm'])} | "
                     f"{f(d['unseen']['sr'])} | {f(d['unseen']['nss'])} | {f(d['unseen']['dtm'])} | "
                     f"{f(d['overall']['sr'])} |")
-    rows += ["", "Top-k ablation (SR seen / unseen / all):", ""]
+    rows += ["", "The paper's-vote row: the same backend scoring the 8 variants, and reporting the similarity "
+             "that ranks the memories, on the 5 contact points only (the paper); the default scores them on "
+             "the points plus a grid over the whole source object (`DefaultConfig.variant_vote`, "
+             "`similarity_of`).", "", "Top-k ablation (SR seen / unseen / all):", ""]
     for k, d in r["top_k"].items():
         rows.append(f"- k={k}: {f(d['seen']['sr'])} / {f(d['unseen']['sr'])} / {f(d['overall']['sr'])}")
     lat = r["latency_s"]

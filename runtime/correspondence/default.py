@@ -41,7 +41,11 @@ differ by one of the square's 8 symmetries plus shape. The 8 variants'
 descriptors are read off the source's filtered maps (the filters commute with
 the square's symmetries), so a map costs one filter pass per image; the last
 target's dense descriptors are kept, since a query maps k memories onto one
-target. The target is searched coarse to fine: descriptors every
+target. The variant vote and the reported similarity use, besides the source
+points, a grid of points over the whole source object (``variant_vote``,
+``similarity_of``; "points" gives the paper's rule): the variant that aligns the
+objects wins, and the similarity that ranks a query's memories says how well the
+whole memory object matches the target, not only its contact region. The target is searched coarse to fine: descriptors every
 ``target_stride`` px, then full resolution around each peak. The reported
 similarity and the variant vote use the coarse grid (the same for every
 variant); ``maps`` are the coarse maps interpolated to target pixels.
@@ -56,7 +60,7 @@ import numpy as np
 from .base import CorrespondenceResult, check_image, check_points, pick_variant
 from .variants import VARIANT_NAMES, transform_image, transform_points
 
-BACKEND_VERSION = "v1"
+BACKEND_VERSION = "v2"  # v2: object-level variant vote and similarity by default
 
 
 @dataclass(frozen=True)
@@ -117,16 +121,29 @@ class DefaultConfig:
     fit: str = "crop"  # what fills the working square: "crop" (the whole crop) or "object" (the mask's box)
     fit_margin: float = 0.0  # margin around the fitted box in the working square
     max_zoom: float = 4.0  # at most this many working px per resized-crop px
+    # How the 8 variants are voted: "points" (the paper) scores a variant by the mean best-match
+    # similarity of the source points; "object" by that of the points plus ``vote_samples`` points
+    # on a grid over the source object, so the variant that aligns the whole object wins (a fork's
+    # handle end and tine end both hold locally plausible matches for a handle point).
+    variant_vote: str = "object"
+    vote_samples: int = 48
+    # What ``similarity`` reports, and so how the query ranks its k memories: "points" (the paper)
+    # or "object" (as the vote above: how well the whole memory object matches the target).
+    # "object" for both was chosen on benchmarks/affordance.py, which reports the paper's row too.
+    similarity_of: str = "object"
 
     def __post_init__(self):
         if self.work_size < 16:
             raise ValueError(f"DefaultConfig.work_size must be at least 16 px, got {self.work_size}")
         if self.target_stride < 1:
             raise ValueError(f"DefaultConfig.target_stride must be at least 1, got {self.target_stride}")
+        for name in ("variant_vote", "similarity_of"):
+            if getattr(self, name) not in ("points", "object"):
+                raise ValueError(f"DefaultConfig.{name} must be 'points' or 'object', got {getattr(self, name)!r}")
 
     @property
     def tag(self) -> str:
-        """``default-daisy-v1``, plus a hash of the parameters when they are not the defaults."""
+        """``default-daisy-v2``, plus a hash of the parameters when they are not the defaults."""
         import hashlib
 
         base = f"default-daisy-{BACKEND_VERSION}"
@@ -584,6 +601,9 @@ class DefaultBackend:
         names = tuple(cfg.variants)
         if not names or any(n not in VARIANT_NAMES for n in names):
             raise ValueError(f"DefaultConfig.variants must be a non-empty subset of {VARIANT_NAMES}")
+        n_pts = len(pts)
+        if cfg.variant_vote == "object" or cfg.similarity_of == "object":
+            wpts = np.concatenate([wpts, _object_samples(sp.mask, cfg.vote_samples)])
         v_pts = [transform_points(wpts, (s, s), n) for n in names]
 
         # The source is filtered once; the 8 variants are read off its maps exactly
@@ -601,18 +621,23 @@ class DefaultBackend:
             ] + sframe.at(xy, n)
             sdesc.append(self._assemble(blocks))
         sdesc = np.stack(sdesc)  # [V, N, D]
-        n_pts = len(pts)
         st = cfg.target_stride
         g = len(range(0, s, st))  # target descriptors sit on a g x g grid of working px 0, st, 2 st, ...
-        sims = (sdesc.reshape(-1, sdesc.shape[-1]) @ tflat.T).reshape(len(names), n_pts, g, g)
+        sims = (sdesc.reshape(-1, sdesc.shape[-1]) @ tflat.T).reshape(len(names), sdesc.shape[1], g, g)
 
         # Only working pixels that come from inside the target are valid answers.
         valid = tp.valid[::st, ::st]
-        flat = np.where(valid[None, None], sims, -np.inf).reshape(len(names), n_pts, -1)
-        best = flat.max(axis=-1)  # [V, N]
-        scores = {n: float(best[i].mean()) for i, n in enumerate(names)}
+        flat = np.where(valid[None, None], sims, -np.inf).reshape(len(names), sims.shape[1], -1)
+        best_all = flat.max(axis=-1)  # [V, N (+ samples)]
+        best = best_all[:, :n_pts]
+        vote = best_all if cfg.variant_vote == "object" else best
+        scores = {n: float(vote[i].mean()) for i, n in enumerate(names)}
         win = pick_variant(scores)
         vi = names.index(win)
+        report = best_all if cfg.similarity_of == "object" else best
+        similarity = float(report[vi].mean())
+        sims, flat = sims[:, :n_pts], flat[:, :n_pts]
+        sdesc = sdesc[:, :n_pts]
 
         wout = np.empty((n_pts, 2), np.float64)
         r = st if cfg.refine and st > 1 else 0
@@ -655,13 +680,26 @@ class DefaultBackend:
             ).astype(np.float32)
         return CorrespondenceResult(
             target_points=out,
-            similarity=float(scores[win]),
+            similarity=similarity,
             maps=maps,
             variant=win,
             variant_scores=scores,
             point_similarities=best[vi].astype(np.float32),
             backend_id=self.id,
         )
+
+
+def _object_samples(mask: np.ndarray, n: int) -> np.ndarray:
+    """About ``n`` working-frame points on a regular grid over the object (mask > 0.5)."""
+    ys, xs = np.nonzero(mask > 0.5)
+    if len(xs) == 0 or n <= 0:
+        return np.zeros((0, 2), np.float32)
+    step = max(1, int(np.sqrt(len(xs) / n)))
+    keep = (ys % step == 0) & (xs % step == 0)
+    xy = np.stack([xs[keep], ys[keep]], axis=1).astype(np.float32)
+    if len(xy) > n:
+        xy = xy[np.linspace(0, len(xy) - 1, n).astype(int)]
+    return xy
 
 
 def _parabola(left, centre, right) -> float:

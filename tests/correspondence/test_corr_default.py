@@ -40,7 +40,7 @@ def test_result_unpacks_as_three_and_names_its_variant(backend, mug):
     assert maps.dtype == np.float32 and maps.shape == (5, *mug.rgb.shape[:2])
     assert res.variant in VARIANT_NAMES and set(res.variant_scores) == set(VARIANT_NAMES)
     assert sim == pytest.approx(max(res.variant_scores.values()))
-    assert backend.id == "default-daisy-v1" == res.backend_id
+    assert backend.id == "default-daisy-v2" == res.backend_id
 
 
 def test_self_map_returns_the_same_points(backend, mug):
@@ -113,7 +113,7 @@ def test_foreground_mask_finds_the_object():
 
 def test_no_variants_config_only_tries_rot0(mug):
     b = get_backend("default", config=DefaultConfig(variants=("rot0",)))
-    assert b.id.startswith("default-daisy-v1+") and b.id != get_backend("default").id
+    assert b.id.startswith("default-daisy-v2+") and b.id != get_backend("default").id
     res = b.map_points(mug.rgb, _pts(mug), transform_image(mug.rgb, "rot180"))
     assert list(res.variant_scores) == ["rot0"] and res.variant == "rot0"
 
@@ -167,3 +167,45 @@ def test_featureless_and_tiny_crops_still_give_an_answer(backend):
     res = backend.map_points(tiny, [[0, 0]], np.ascontiguousarray(np.rot90(tiny)), return_maps=True)
     assert res.maps.shape == (1, 5, 4)
     assert (estimate_foreground(flat) > 0.5).mean() > 0.3  # no contrast: a centred ellipse stands in
+
+
+def _tool(w=160, h=64, handle_left=True, seed=0):
+    """A knife-like tool on a plain table: a thick dark handle at one end, a long thin light blade."""
+    rng = np.random.default_rng(seed)
+    img = np.full((h, w, 3), (150, 190, 150), np.uint8)
+    img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+    hx = (12, 62) if handle_left else (w - 62, w - 12)
+    bx = (62, w - 10) if handle_left else (10, w - 62)
+    img[24:42, hx[0]:hx[1]] = (40, 40, 90)  # handle: 18 px thick
+    img[29:36, bx[0]:bx[1]] = (225, 225, 230)  # blade: 7 px thick
+    return img, np.array([(hx[0] + hx[1]) / 2, 33.0])
+
+
+@pytest.mark.parametrize("vote", ["points", "object"])
+def test_variant_vote_maps_a_handle_point_onto_the_mirrored_handle(vote):
+    src, handle = _tool(handle_left=True, seed=1)
+    tgt, tgt_handle = _tool(handle_left=False, seed=2)
+    b = get_backend("default", config=DefaultConfig(variant_vote=vote, similarity_of=vote))
+    pts = points_near(handle, 5, 4.0, seed=0, shape=src.shape)
+    res = b.map_points(src, pts, tgt)
+    mean = res.target_points.mean(axis=0)
+    assert abs(mean[0] - tgt_handle[0]) < 20 and abs(mean[1] - tgt_handle[1]) < 8
+    if vote == "points":  # the paper's rule: the similarity is the 5 points' mean best match
+        assert res.similarity == pytest.approx(float(np.mean(res.point_similarities)), abs=1e-5)
+
+
+def test_object_similarity_ranks_the_matching_object_first():
+    src, handle = _tool(handle_left=True, seed=1)
+    same, _ = _tool(handle_left=False, seed=3)
+    other = np.full_like(src, (150, 190, 150))
+    other[12:52, 50:110] = (40, 40, 90)  # a squat block: only the handle's colour and thickness
+    b = get_backend("default")
+    pts = points_near(handle, 5, 4.0, seed=0, shape=src.shape)
+    assert b.map_points(src, pts, same).similarity > b.map_points(src, pts, other).similarity
+
+
+def test_vote_settings_are_checked():
+    with pytest.raises(ValueError, match="variant_vote"):
+        DefaultConfig(variant_vote="all")
+    with pytest.raises(ValueError, match="similarity_of"):
+        DefaultConfig(similarity_of="max")
