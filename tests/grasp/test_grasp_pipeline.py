@@ -12,6 +12,7 @@ import pytest
 from abc_memory.cli import main
 from abc_memory.store import MemoryStore
 from abc_memory.store.schema import make_record
+from runtime.correspondence.synthetic import points_near
 from runtime.grasp.candidates import Grasp, to_graspnet
 from runtime.grasp.pipeline import PipelineConfig, ScenePipeline, ground_truth_point, run_scene_grasp
 from runtime.sim.scene import SimConfig
@@ -40,8 +41,9 @@ def store(tmp_path_factory, scene_dir):
     st = MemoryStore.create(root, encoder_id=enc.id, embedding_dim=enc.dim)
     x1, y1, x2, y2 = (int(round(v)) for v in sc.box)
     crop = np.ascontiguousarray(sc.rgb[y1:y2, x1:x2])
-    ys, xs = np.nonzero(sc.affordance_mask)
-    pts = np.stack([xs, ys], 1)[:: max(len(xs) // 5, 1)][:5].astype(np.float32) - [x1, y1]
+    # like a built memory: 5 points within 4 px of one contact point on the handle
+    gx, gy = ground_truth_point(sc.affordance_mask)
+    pts = points_near(np.array([gx - x1, gy - y1]), 5, 4.0, seed=0, shape=crop.shape)
     rec = make_record(
         category="knife", crop=cv2.imencode(".png", cv2.cvtColor(crop, cv2.COLOR_RGB2BGR))[1].tobytes(),
         crop_format="png", crop_size=(crop.shape[1], crop.shape[0]), crop_box=[x1, y1, x2, y2], contact_points=pts,
