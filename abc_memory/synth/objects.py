@@ -596,13 +596,37 @@ def _badminton_racket(b: _Builder, rng):
 
 
 def _frisbee(b: _Builder, rng):
+    """A flying disc as the thin shell it is: a shallow domed flight plate and a rim wall
+    with a rolled lip, lying upside down (cavity up, resting on the dome), the way a disc
+    is usually set down on a table. Its rim is what a hand pinches: thumb outside, fingers
+    inside the cavity. (A disc lying dome-up rests on its rim's edge and has no pinchable
+    rim from above.) Proportions of a 21-26 cm disc: 3 cm deep, wall 3 mm, lip 7 mm thick."""
     R = _u(rng, 0.105, 0.13)
     col = non_skin_color(rng, sat=(0.6, 1.0), val=(0.5, 1.0))
-    b.add("disc", "cylinder", (R, 0.008), (0, 0, 0.022), color=col, density=300)
-    b.add("dome", "cylinder", (R * 0.6, 0.004), (0, 0, 0.027), color=non_skin_color(rng), density=300)
-    b.ring("rim", (0, 0, 0.013), R, 0.011, 18, col, 500)
-    return "rim", {"center": [-R, 0, 0.013], "axis": [0, 1, 0], "radius": 0.012, "length": 0.07, "mode": "top",
-                   "rim_radius": R}
+    # the dome's crown (the lowest point, upside down) and the flight plate above it
+    crown_h, plate_t = _u(rng, 0.004, 0.006), 0.003
+    b.add("dome", "cylinder", (R * 0.45, crown_h), (0, 0, crown_h / 2), color=col, density=600)
+    b.add("dome", "cylinder", (R * 0.75, 0.002), (0, 0, crown_h + 0.001), color=col, density=600)
+    z_plate = crown_h + 0.002
+    b.add("plate", "cylinder", (R - 0.003, plate_t), (0, 0, z_plate + plate_t / 2), color=col, density=600)
+    b.add("logo", "cylinder", (R * 0.35, 0.0008), (0, 0, z_plate + plate_t + 0.0004), color=non_skin_color(rng),
+          density=600)
+    # the rim wall: tangent slabs around the circle (overlapping), then the rolled lip on top
+    n, th = 20, 0.0015
+    wall_h = _u(rng, 0.022, 0.026)
+    z0 = z_plate
+    rm = R - th
+    seg = 2 * math.pi * rm / n * 0.62
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        orn = quat_from_axis_angle((0, 0, 1), a)
+        b.add("rim", "box", (th, seg, wall_h / 2), (rm * math.cos(a), rm * math.sin(a), z0 + wall_h / 2), orn, col,
+              600)
+    lip = 0.0035
+    z_lip = z0 + wall_h
+    b.ring("rim", (0, 0, z_lip), R - lip, lip, n, col, 600)
+    return "rim", {"center": [-(R - lip), 0, z_lip - 0.006], "axis": [0, 1, 0], "radius": lip + 0.0015,
+                   "length": 0.07, "mode": "top", "rim_radius": R}
 
 
 def _pen(b: _Builder, rng):

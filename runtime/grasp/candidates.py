@@ -60,13 +60,24 @@ class SamplerConfig:
     # also close vertically (fingers above/below a horizontal bar, e.g. a drawer handle), approaching
     # horizontally from this many directions around the vertical (0 = off)
     vertical_yaws: int = 8
-    vertical_tilts_deg: tuple[float, ...] = (0.0, 45.0)  # those approaches also tilted this much downwards
+    vertical_tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)  # those approaches also tilted this much downwards
     # ... only for seeds this high above the table (lower, the palm would hit it anyway)
     vertical_min_height: float = 0.04
+    # Bars (a local long axis within ``bar_max_slope_deg`` of horizontal: a drawer handle, a door
+    # lever, a rail) also get approaches aligned with the bar: horizontal, across it from either
+    # side (the collision check drops the side into the face it is mounted on), turned about the
+    # vertical by these yaws, with the ``vertical_tilts_deg`` tilts; fingers above and below the bar.
+    # Yawed approaches reach a handle whose face is turned away from the robot; tilted ones keep the
+    # palm (as wide as 0.21 m along the closing axis) off the table under a low handle.
+    bar_yaws_deg: tuple[float, ...] = (0.0, 25.0, -25.0, 50.0, -50.0, 70.0, -70.0)
+    bar_max_slope_deg: float = 30.0
     approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     focus_fraction: float = 0.7  # share of seeds drawn near p* (the rest uniformly)
     focus_radius: float = 0.03
     grasp_depth: float = 0.015  # grasp centre sits this far below the first surface hit
+    # an enclosure candidate whose fingers would hit something at grasp_depth is tried again this
+    # shallow (a bar close to the face it is mounted on: the fingertips must stop short of the face)
+    fallback_depths: tuple[float, ...] = (0.008,)
     segment_gap: float = 0.008  # a gap this wide along the closing line separates two parts
     min_region_points: int = 4
     table_z: float | None = 0.0  # world z of the table top (None: no table known)
@@ -213,6 +224,33 @@ def frames_from_axes(closing: np.ndarray, up: np.ndarray, angles: np.ndarray, fa
         z = np.cross(x, closing)
         rots.append(np.stack([x, closing, z], axis=2))
     return np.stack(rots, axis=1).reshape(-1, 3, 3)
+
+
+def bar_rotations(
+    axis: np.ndarray, up: np.ndarray, yaws_deg, tilts_deg, max_slope_deg: float = 30.0
+) -> np.ndarray:
+    """Grasp frames [K, 3, 3] across a roughly horizontal bar with long axis ``axis``: the
+    approach is horizontal and perpendicular to the bar (from both sides), turned about the
+    vertical by each yaw and tilted downwards by each tilt; the closing axis is the vertical
+    tilted with it (fingers above and below the bar). Empty if the bar is steeper than
+    ``max_slope_deg``."""
+    up = _unit(np.asarray(up, float))
+    a = np.asarray(axis, float)
+    a_h = a - (a @ up) * up
+    if np.linalg.norm(a_h) < np.cos(np.deg2rad(max_slope_deg)) * max(np.linalg.norm(a), 1e-9):
+        return np.zeros((0, 3, 3))
+    across = _unit(np.cross(up, _unit(a_h)))
+    out = []
+    for side in (1.0, -1.0):
+        h0 = side * across
+        side_dir = np.cross(up, h0)
+        for yaw in np.deg2rad(np.asarray(yaws_deg, float)):
+            h = np.cos(yaw) * h0 + np.sin(yaw) * side_dir
+            for tilt in np.deg2rad(np.asarray(tilts_deg, float)):
+                x = np.cos(tilt) * h - np.sin(tilt) * up
+                y = np.sin(tilt) * h + np.cos(tilt) * up
+                out.append(np.stack([x, y, np.cross(x, y)], axis=1))
+    return np.array(out)
 
 
 def _transform(points: np.ndarray, centres: np.ndarray, rots: np.ndarray) -> np.ndarray:
@@ -393,6 +431,17 @@ def sample_antipodal(
         centres = np.concatenate([centres, np.repeat(pts[useeds], len(vr), axis=0)])
         kinds = np.concatenate([kinds, np.ones(len(useeds) * len(vr), int)])
         owners = np.concatenate([owners, np.repeat(useeds, len(vr))])
+    if cfg.bar_yaws_deg:
+        bseeds = np.array(sorted(set(owners.tolist())), int)
+        if cfg.table_z is not None:
+            bseeds = bseeds[pts[bseeds] @ up - cfg.table_z >= cfg.vertical_min_height]
+        for s in bseeds:
+            br = bar_rotations(long_axis[s], up, cfg.bar_yaws_deg, cfg.vertical_tilts_deg, cfg.bar_max_slope_deg)
+            if len(br):
+                rots = np.concatenate([rots, br])
+                centres = np.concatenate([centres, np.repeat(pts[s][None], len(br), axis=0)])
+                kinds = np.concatenate([kinds, np.ones(len(br), int)])
+                owners = np.concatenate([owners, np.full(len(br), s)])
 
     # Evaluate seed by seed on the points near the seed only (bounded cost on big objects).
     scene_tree = cKDTree(scene)
@@ -403,21 +452,35 @@ def sample_antipodal(
         sel = owners == s
         li = np.array(tree.query_ball_point(pts[s], reach_obj), int)
         si = np.array(scene_tree.query_ball_point(pts[s], reach_scene), int)
-        res = _evaluate(pts[li], normals[li], scene[si], rots[sel], centres[sel], kinds[sel], up, cfg, gripper)
+        r_s, c_s, k_s = rots[sel], centres[sel], kinds[sel]
+        res, kept = _evaluate(pts[li], normals[li], scene[si], r_s, c_s, k_s, up, cfg, gripper, cfg.grasp_depth)
         out.extend(res)
+        for depth in cfg.fallback_depths:
+            left = np.setdiff1d(np.nonzero(k_s == 1)[0], kept)
+            if not len(left):
+                break
+            res, kept2 = _evaluate(pts[li], normals[li], scene[si], r_s[left], c_s[left], k_s[left], up, cfg,
+                                   gripper, depth)
+            out.extend(res)
+            kept = np.concatenate([kept, left[kept2]])
     return out
 
 
-def _evaluate(pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig) -> list[Grasp]:
-    """Depth, table, enclosure and collision steps for one seed's candidates."""
+def _evaluate(
+    pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig, depth: float
+) -> tuple[list[Grasp], np.ndarray]:
+    """Depth, table, enclosure and collision steps for one seed's candidates; returns the
+    grasps and the indices (into the inputs) of the candidates they come from."""
+    none = (np.zeros(0, int))
     if len(pts) < cfg.min_region_points:
-        return []
-    # -- push enclosure candidates grasp_depth past the first surface on the approach line
+        return [], none
+    idx = np.arange(len(rots))
+    # -- push enclosure candidates ``depth`` past the first surface on the approach line
     q = _transform(pts, centres, rots)
     line = (np.abs(q[..., 1]) <= g.finger_thickness / 2) & (np.abs(q[..., 2]) <= g.finger_width / 2)
     first = np.where(line, q[..., 0], np.inf).min(axis=1)
     first = np.where(np.isfinite(first), first, 0.0)
-    shift = np.where(kinds == 1, first + cfg.grasp_depth, 0.0)
+    shift = np.where(kinds == 1, first + depth, 0.0)
     centres = centres + shift[:, None] * rots[:, :, 0]
 
     # -- raise to clear the table (along -approach; only when the approach goes downwards)
@@ -466,13 +529,15 @@ def _evaluate(pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig,
     centres = centres + ((hi + lo) / 2)[:, None] * rots[:, :, 1]
     keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= g.max_width - 2 * g.open_clearance)
     if not keep.any():
-        return []
+        return [], none
     rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]
+    idx = idx[keep]
 
     # -- the open fingers and the palm must not hit observed points
     hits = collision_counts(scene, rots, centres, widths, g, cfg.chunk)
     keep = hits == 0
     rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]
+    idx = idx[keep]
     top = np.clip(-(rots[:, :, 0] @ up), 0.0, 1.0)
     narrow = 1.0 - widths / (g.max_width - 2 * g.open_clearance)
     score = cfg.w_top * top + cfg.w_antipodal * quality + cfg.w_narrow * narrow
@@ -483,6 +548,7 @@ def _evaluate(pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig,
             float(widths[i]),
             float(score[i]),
             source="antipodal" if kinds[i] == 0 else "enclosure",
+            info={"depth": float(depth)} if kinds[i] == 1 else {},
         )
         for i in range(len(rots))
-    ]
+    ], idx

@@ -24,6 +24,7 @@ from runtime.grasp.pointcloud import (
     subsample,
     valid_depth,
 )
+from runtime.grasp.pull import PullConfig, support_normal
 from runtime.grasp.select import SelectConfig, select_grasp
 
 
@@ -35,6 +36,7 @@ class GraspConfig:
     sampler: SamplerConfig = SamplerConfig()
     select: SelectConfig = SelectConfig()
     gripper: GripperConfig = GripperConfig()
+    pull: PullConfig = PullConfig()  # the pull direction for a handle (see runtime.grasp.pull)
     scene_stride: int = 2  # every n-th pixel of the whole view feeds the collision check
     scene_radius: float = 0.2  # ... within this distance of the object cloud's centre
     transfer_clearance: float = 0.10  # the move to the pre-grasp passes this far above the observed scene
@@ -63,6 +65,7 @@ class GraspPlan:
             "frame": "world" if self.world_frame else "camera",
             "candidates": self.counts,
             "candidate_source": self.candidate_source,
+            "pull_direction": None if self.grasp is None else self.grasp.info.get("pull_direction"),
             "ik_error": self.ik_error,
             "timings_s": {k: round(float(v), 6) for k, v in self.timings.items()},
             "reason": self.reason,
@@ -127,6 +130,10 @@ class GraspPlanner:
         if sel.grasp is not None and world and scene_pts is not None and len(scene_pts):
             # the arm's transfer height: above everything observed near the object
             sel.grasp.info["clear_z"] = float(scene_pts[:, 2].max() + cfg.transfer_clearance)
+            # which way the handle would come out, should the object turn out to be fixed
+            normal = support_normal(scene_pts, sel.grasp.translation, cfg.pull)
+            if normal is not None:
+                sel.grasp.info["pull_direction"] = [float(v) for v in normal]
         return GraspPlan(
             grasp=sel.grasp,
             contact_2d=(float(point_2d[0]), float(point_2d[1])),

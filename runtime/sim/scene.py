@@ -4,7 +4,9 @@ Execution (all at 240 Hz, position control, deterministic in DIRECT mode):
 home -> pre-grasp (``pregrasp_distance`` back along the approach, joint-space move)
 -> straight-line approach -> close the fingers with ``finger_force`` -> lift
 ``lift_height`` straight up -> hold ``hold_time``. For an object fixed to the world
-(drawer, door handle) the lift is replaced by a horizontal pull of ``pull_distance``
+(drawer, door handle) the lift is replaced by a pull of ``pull_distance`` along
+``grasp.info["pull_direction"]`` (the planner's estimate of the outward normal of the face
+the handle is mounted on, :mod:`runtime.grasp.pull`), or, without one, horizontally
 (:func:`pull_direction`).
 
 Scoring:
@@ -303,7 +305,9 @@ class GraspScene:
 
         if obj.fixed:
             phase["name"] = "pull"
-            back = pull_direction(approach, centre)
+            given = grasp.info.get("pull_direction")
+            back = pull_direction(approach, centre) if given is None else np.asarray(given, float)
+            back = back / max(np.linalg.norm(back), 1e-9)
             self._cartesian(centre, centre + cfg.pull_distance * back, rot, cfg.lift_time, rec, watch)
         else:
             phase["name"] = "lift"

@@ -102,3 +102,23 @@ def test_spawn_object_links_and_physics():
         assert seen <= set(so.object_links)
     finally:
         p.disconnect(cid)
+
+
+def test_frisbee_is_a_shell_with_a_pinchable_rim():
+    """A flying disc is a thin domed plate with a rim wall, not a solid slab: lying cavity-up,
+    its rim stands clear of the plate so a finger fits inside and the jaw pinches the wall."""
+    for seed in range(4):
+        s = O.sample_object("frisbee", seed)
+        lo, hi = s.aabb()
+        diameter, depth = hi[0] - lo[0], hi[2] - lo[2]
+        assert 0.2 <= diameter <= 0.27 and 0.025 <= depth <= 0.04
+        rim = [s.parts[i] for i in s.affordance_parts]
+        plate_top = max(p.position[2] + p.size[1] / 2 for p in s.parts if p.name in ("plate", "logo"))
+        rim_top = max(p.position[2] + (p.size[2] if p.shape == "box" else p.size[0]) for p in rim)
+        assert rim_top - plate_top >= 0.018, "a finger fits into the cavity inside the rim"
+        walls = [p for p in rim if p.shape == "box"]
+        assert walls and all(2 * p.size[0] <= 0.005 for p in walls), "thin wall"
+        assert s.grasp["width"] <= 0.015, "the pinch closes on the rim, not across the disc"
+        assert 0.1 <= s.total_mass() <= 0.3
+        gz = s.grasp["center"][2]
+        assert plate_top < gz < rim_top
