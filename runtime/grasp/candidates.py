@@ -60,16 +60,18 @@ class SamplerConfig:
     # also close vertically (fingers above/below a horizontal bar, e.g. a drawer handle), approaching
     # horizontally from this many directions around the vertical (0 = off)
     vertical_yaws: int = 8
-    vertical_tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)  # those approaches also tilted this much downwards
+    vertical_tilts_deg: tuple[float, ...] = (0.0, 45.0)  # those approaches also tilted this much downwards
     # ... only for seeds this high above the table (lower, the palm would hit it anyway)
     vertical_min_height: float = 0.04
     # Bars (a local long axis within ``bar_max_slope_deg`` of horizontal: a drawer handle, a door
     # lever, a rail) also get approaches aligned with the bar: horizontal, across it from either
     # side (the collision check drops the side into the face it is mounted on), turned about the
-    # vertical by these yaws, with the ``vertical_tilts_deg`` tilts; fingers above and below the bar.
-    # Yawed approaches reach a handle whose face is turned away from the robot; tilted ones keep the
-    # palm (as wide as 0.21 m along the closing axis) off the table under a low handle.
-    bar_yaws_deg: tuple[float, ...] = (0.0, 25.0, -25.0, 50.0, -50.0, 70.0, -70.0)
+    # vertical by these yaws and tilted downwards by ``bar_tilts_deg``; fingers above and below the
+    # bar (these replace the ``vertical_yaws`` approaches for such a seed). Yawed approaches reach a
+    # handle whose face is turned away from the robot; tilted ones keep the palm (0.21 m wide along
+    # the closing axis) off the table under a low handle.
+    bar_yaws_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
+    bar_tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)
     bar_max_slope_deg: float = 30.0
     approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     focus_fraction: float = 0.7  # share of seeds drawn near p* (the rest uniformly)
@@ -410,8 +412,13 @@ def sample_antipodal(
     centres = np.repeat(centres, na, axis=0)
     kinds = np.repeat(kinds, na)
     owners = np.repeat(owners, na)
+    # fingers closing along the (tilted) vertical, approaching horizontally: across the bar for a
+    # seed on a horizontal bar, else from ``vertical_yaws`` directions all around
+    useeds = np.array(sorted(set(owners.tolist())), int)
+    if cfg.table_z is not None:
+        useeds = useeds[pts[useeds] @ up - cfg.table_z >= cfg.vertical_min_height]
+    world_v = np.zeros((0, 3, 3))
     if cfg.vertical_yaws > 0:
-        # horizontal approaches all around, fingers closing along the vertical
         side = np.cross(up, np.array([1.0, 0.0, 0.0]))
         side = _unit(side if np.linalg.norm(side) > 1e-3 else np.cross(up, np.array([0.0, 1.0, 0.0])))
         other = np.cross(side, up)
@@ -423,25 +430,21 @@ def sample_antipodal(
                 x = np.cos(tilt) * h - np.sin(tilt) * up
                 y = np.sin(tilt) * h + np.cos(tilt) * up
                 vr.append(np.stack([x, y, np.cross(x, y)], axis=1))
-        vr = np.array(vr)
-        useeds = np.array(sorted(set(owners.tolist())), int)
-        if cfg.table_z is not None:
-            useeds = useeds[pts[useeds] @ up - cfg.table_z >= cfg.vertical_min_height]
-        rots = np.concatenate([rots, np.tile(vr, (len(useeds), 1, 1))])
-        centres = np.concatenate([centres, np.repeat(pts[useeds], len(vr), axis=0)])
-        kinds = np.concatenate([kinds, np.ones(len(useeds) * len(vr), int)])
-        owners = np.concatenate([owners, np.repeat(useeds, len(vr))])
-    if cfg.bar_yaws_deg:
-        bseeds = np.array(sorted(set(owners.tolist())), int)
-        if cfg.table_z is not None:
-            bseeds = bseeds[pts[bseeds] @ up - cfg.table_z >= cfg.vertical_min_height]
-        for s in bseeds:
-            br = bar_rotations(long_axis[s], up, cfg.bar_yaws_deg, cfg.vertical_tilts_deg, cfg.bar_max_slope_deg)
-            if len(br):
-                rots = np.concatenate([rots, br])
-                centres = np.concatenate([centres, np.repeat(pts[s][None], len(br), axis=0)])
-                kinds = np.concatenate([kinds, np.ones(len(br), int)])
-                owners = np.concatenate([owners, np.full(len(br), s)])
+        world_v = np.array(vr)
+    extra_r, extra_c, extra_o = [rots], [centres], [owners]
+    for s in useeds:
+        br = np.zeros((0, 3, 3))
+        if cfg.bar_yaws_deg:
+            br = bar_rotations(long_axis[s], up, cfg.bar_yaws_deg, cfg.bar_tilts_deg, cfg.bar_max_slope_deg)
+        if not len(br):
+            br = world_v
+        if len(br):
+            extra_r.append(br)
+            extra_c.append(np.repeat(pts[s][None], len(br), axis=0))
+            extra_o.append(np.full(len(br), s))
+    n_old = len(rots)
+    rots, centres, owners = np.concatenate(extra_r), np.concatenate(extra_c), np.concatenate(extra_o)
+    kinds = np.concatenate([kinds, np.ones(len(rots) - n_old, int)])
 
     # Evaluate seed by seed on the points near the seed only (bounded cost on big objects).
     scene_tree = cKDTree(scene)
@@ -459,15 +462,17 @@ def sample_antipodal(
             left = np.setdiff1d(np.nonzero(k_s == 1)[0], kept)
             if not len(left):
                 break
+            # only while the closing line still passes through the part's middle (a thin bar)
             res, kept2 = _evaluate(pts[li], normals[li], scene[si], r_s[left], c_s[left], k_s[left], up, cfg,
-                                   gripper, depth)
+                                   gripper, depth, max_width=2 * depth + cfg.voxel_size)
             out.extend(res)
             kept = np.concatenate([kept, left[kept2]])
     return out
 
 
 def _evaluate(
-    pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig, depth: float
+    pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig, depth: float,
+    max_width: float | None = None,
 ) -> tuple[list[Grasp], np.ndarray]:
     """Depth, table, enclosure and collision steps for one seed's candidates; returns the
     grasps and the indices (into the inputs) of the candidates they come from."""
@@ -528,6 +533,8 @@ def _evaluate(
     )
     centres = centres + ((hi + lo) / 2)[:, None] * rots[:, :, 1]
     keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= g.max_width - 2 * g.open_clearance)
+    if max_width is not None:
+        keep &= widths <= max_width
     if not keep.any():
         return [], none
     rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]

@@ -52,7 +52,11 @@ class SimConfig:
     pull_distance: float = 0.10
     success_height: float = 0.10
     # Bullet's point contacts have no torsional friction; a finger pad's contact patch has.
-    # Combined coefficient (metres) = finger's * object's, so the object's is set to 1.
+    # Bullet combines spinning friction as spin_a * lateral_b + spin_b * lateral_a (metres), so
+    # the fingers carry this value, the object none: finger-object torsion = this * the object's
+    # lateral friction (about 1 N m per pad at 100 N). (An object spin of 1 would make every
+    # contact of the object, the table's included, resist twisting as a 1 m wide patch: a door
+    # held in the fingers could not turn on its hinge.)
     pad_torsional_friction: float = 0.01
     pull_success: float = 0.03  # metres the handle must move with the pull
     hit_fraction: float = 0.5
@@ -187,7 +191,7 @@ class GraspScene:
         self.obj = spawn(self.client)
         p = self.p
         for link in range(-1, p.getNumJoints(self.obj.body_id, physicsClientId=self.client)):
-            p.changeDynamics(self.obj.body_id, link, spinningFriction=1.0, physicsClientId=self.client)
+            p.changeDynamics(self.obj.body_id, link, spinningFriction=0.0, physicsClientId=self.client)
         for link in FINGER_LINKS:
             p.changeDynamics(self.robot.body, link, spinningFriction=self.cfg.pad_torsional_friction,
                              physicsClientId=self.client)
