@@ -486,7 +486,7 @@ def create_app(store=None, query=None, planner=None, config: ApiConfig = ApiConf
             point, answer = ans.point, ans.to_json()
             for k, v in ans.timings.items():
                 timings[f"query_{k}"] = float(v)
-        plan = _user_errors(svc.planner.plan, depth, camera, point, box=box, mask=mask, candidates=cands)
+        plan = _user_errors(svc.planner.plan, depth, camera, point, box=box, mask=mask, candidates=cands, rgb=rgb)
         timings.update(plan.timings)
         timings["total"] = time.perf_counter() - t0
         d = plan.to_json()

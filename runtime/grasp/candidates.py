@@ -39,7 +39,9 @@ class GripperConfig:
     palm_depth: float = 0.06
     palm_width: float = 0.21  # along closing
     palm_height: float = 0.065  # along gripper z
-    open_clearance: float = 0.012  # each finger opens this much wider than the object
+    open_clearance: float = 0.012  # each finger opens this much wider than the object ...
+    # ... or, for a part too wide for that, as wide as the hand opens, if that leaves this much
+    min_open_clearance: float = 0.005
     # observed points this close outside the enclosed part's edges still count as the part
     # (voxel averaging and depth noise move surface points by a few millimetres)
     collision_tolerance: float = 0.004
@@ -286,6 +288,17 @@ def table_clearance(rot: np.ndarray, centre: np.ndarray, opening, g: GripperConf
     return gripper_corners(rot, centre, opening, g)[:, :, 2].min(axis=1) - table_z
 
 
+def usable_width(g: GripperConfig) -> float:
+    """The widest part the hand closes on: its opening less the smallest pre-shape clearance."""
+    return g.max_width - 2 * g.min_open_clearance
+
+
+def open_half_width(widths, g: GripperConfig) -> np.ndarray:
+    """Half the pre-shape opening for parts ``widths`` wide: ``open_clearance`` wider per
+    side, capped at the hand's opening."""
+    return np.minimum(np.asarray(widths, float) / 2 + g.open_clearance, g.max_width / 2)
+
+
 def collision_counts(
     scene_points: np.ndarray, rots: np.ndarray, centres: np.ndarray, widths: np.ndarray, g: GripperConfig, chunk: int = 256
 ) -> np.ndarray:
@@ -296,11 +309,12 @@ def collision_counts(
     for s in range(0, len(rots), chunk):
         q = _transform(scene_points, centres[s : s + chunk], rots[s : s + chunk])
         x, y, z = q[..., 0], q[..., 1], q[..., 2]
-        half = (widths[s : s + chunk] / 2 + g.open_clearance)[:, None]
+        w2 = widths[s : s + chunk] / 2
+        half = open_half_width(widths[s : s + chunk], g)[:, None]
         in_x = (x <= g.tip_offset) & (x >= g.tip_offset - g.finger_depth)
         in_z = np.abs(z) <= g.finger_width / 2
         # the fingers' sweep: from the object's edge out to the open finger's outer face
-        in_y = (np.abs(y) > half - g.open_clearance + g.collision_tolerance) & (np.abs(y) <= half + g.finger_thickness)
+        in_y = (np.abs(y) > w2[:, None] + g.collision_tolerance) & (np.abs(y) <= half + g.finger_thickness)
         fingers = in_x & in_z & in_y
         palm = (
             (x <= -g.palm_offset)
@@ -532,7 +546,7 @@ def _evaluate(
         ok, (np.abs((n_lo * yaxis).sum(1)) + np.abs((n_hi * yaxis).sum(1))) / 2, 0.0
     )
     centres = centres + ((hi + lo) / 2)[:, None] * rots[:, :, 1]
-    keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= g.max_width - 2 * g.open_clearance)
+    keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= usable_width(g))
     if max_width is not None:
         keep &= widths <= max_width
     if not keep.any():
@@ -546,7 +560,7 @@ def _evaluate(
     rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]
     idx = idx[keep]
     top = np.clip(-(rots[:, :, 0] @ up), 0.0, 1.0)
-    narrow = 1.0 - widths / (g.max_width - 2 * g.open_clearance)
+    narrow = np.clip(1.0 - widths / (g.max_width - 2 * g.open_clearance), 0.0, 1.0)
     score = cfg.w_top * top + cfg.w_antipodal * quality + cfg.w_narrow * narrow
     return [
         Grasp(

@@ -29,6 +29,7 @@ class PipelineConfig:
     point_source: str = "query"  # "query" (Robo-ABC) or "ground_truth" (affordance-mask centroid)
     use_category: bool = True  # pass the scene's category label to the query (seen vs unseen is the store's call)
     use_object_mask: bool = True  # object points from the mask (else from the box minus the table)
+    use_part: bool = True  # give the RGB image to the planner: grasps on the local part around p* first
     k: int | None = None  # memories retrieved; None = the query's default (5)
     frame_size: tuple[int, int] = (640, 480)
 
@@ -154,7 +155,8 @@ class ScenePipeline:
         else:
             point = gt
         mask = (np.asarray(obj_mask) > 0) if cfg.use_object_mask else None
-        plan = self.planner.plan(depth, camera, point, box=box, mask=mask, candidates=candidates)
+        plan = self.planner.plan(depth, camera, point, box=box, mask=mask, candidates=candidates,
+                                 rgb=rgb if cfg.use_part else None)
         timings.update(plan.timings)
         timings["grasp_query_total"] = time.perf_counter() - tq
         outcome = GraspOutcome(

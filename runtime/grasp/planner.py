@@ -15,13 +15,14 @@ import numpy as np
 
 from abc_memory.errors import InputError
 from runtime.grasp.candidates import Grasp, GripperConfig, SamplerConfig, from_graspnet, sample_antipodal
+from runtime.grasp.part import PartConfig, local_part_mask
 from runtime.grasp.pointcloud import (
     Camera,
     PointCloudConfig,
     backproject,
     contact_point_3d,
     object_cloud,
-    subsample,
+    subsample_index,
     valid_depth,
 )
 from runtime.grasp.pull import PullConfig, support_normal
@@ -37,6 +38,7 @@ class GraspConfig:
     select: SelectConfig = SelectConfig()
     gripper: GripperConfig = GripperConfig()
     pull: PullConfig = PullConfig()  # the pull direction for a handle (see runtime.grasp.pull)
+    part: PartConfig = PartConfig()  # the local part around p* (with an RGB image; runtime.grasp.part)
     scene_stride: int = 2  # every n-th pixel of the whole view feeds the collision check
     scene_radius: float = 0.2  # ... within this distance of the object cloud's centre
     transfer_clearance: float = 0.10  # the move to the pre-grasp passes this far above the observed scene
@@ -100,8 +102,10 @@ class GraspPlanner:
         box=None,
         mask=None,
         candidates=None,
+        rgb=None,
     ) -> GraspPlan:
-        """``candidates``: None (built-in sampler), a list of :class:`Grasp`, or an N x 17 array."""
+        """``candidates``: None (built-in sampler), a list of :class:`Grasp`, or an N x 17 array.
+        ``rgb`` (optional, same size as ``depth``) lets selection prefer grasps on the local part."""
         cfg = self.config
         t0 = time.perf_counter()
         cloud = object_cloud(depth, camera, mask=mask, box=box, cfg=cfg.cloud)
@@ -115,9 +119,15 @@ class GraspPlanner:
         up = np.array([0.0, 0.0, 1.0]) if world else np.array([0.0, 0.0, -1.0])
         sampler = cfg.sampler if world else _replace(cfg.sampler, table_z=None)
         select_cfg = cfg.select if world else _replace(cfg.select, table_z=None, check_ik=False)
+        sub = subsample_index(cloud, cfg.cloud)
+        obj_pts, on_part = cloud.points[sub], None
+        part = local_part_mask(rgb, depth, cloud.mask, pix, cfg.part) if rgb is not None else None
+        if part is not None:
+            px = cloud.pixels[sub]
+            on_part = part[px[:, 1], px[:, 0]]
         source = "antipodal"
         if candidates is None:
-            grasps = sample_antipodal(subsample(cloud, cfg.cloud), scene_pts, p_star, up, sampler, cfg.gripper)
+            grasps = sample_antipodal(obj_pts, scene_pts, p_star, up, sampler, cfg.gripper)
         elif isinstance(candidates, list) and all(isinstance(g, Grasp) for g in candidates):
             grasps, source = candidates, "given"
         else:
@@ -125,7 +135,7 @@ class GraspPlanner:
         t2 = time.perf_counter()
         with self._lock:
             sel = select_grasp(grasps, p_star, scene_pts, self._kin() if select_cfg.check_ik else None, up,
-                               select_cfg, cfg.gripper)
+                               select_cfg, cfg.gripper, object_points=obj_pts, on_part=on_part)
         t3 = time.perf_counter()
         if sel.grasp is not None and world and scene_pts is not None and len(scene_pts):
             # the arm's transfer height: above everything observed near the object

@@ -175,13 +175,17 @@ def object_cloud(
     return ObjectCloud(points=pts, pixels=np.stack([us, vs], 1), mask=out_mask, world_frame=camera.cam_to_world is not None)
 
 
-def subsample(cloud: ObjectCloud, cfg: PointCloudConfig = PointCloudConfig()) -> np.ndarray:
-    """At most ``cfg.max_points`` of the cloud's points, chosen with a seeded generator."""
+def subsample_index(cloud: ObjectCloud, cfg: PointCloudConfig = PointCloudConfig()) -> np.ndarray:
+    """Indices of at most ``cfg.max_points`` of the cloud's points (seeded, sorted)."""
     n = len(cloud.points)
     if n <= cfg.max_points:
-        return cloud.points
-    idx = np.random.default_rng(cfg.seed).choice(n, cfg.max_points, replace=False)
-    return cloud.points[np.sort(idx)]
+        return np.arange(n)
+    return np.sort(np.random.default_rng(cfg.seed).choice(n, cfg.max_points, replace=False))
+
+
+def subsample(cloud: ObjectCloud, cfg: PointCloudConfig = PointCloudConfig()) -> np.ndarray:
+    """At most ``cfg.max_points`` of the cloud's points, chosen with a seeded generator."""
+    return cloud.points[subsample_index(cloud, cfg)]
 
 
 def contact_point_3d(

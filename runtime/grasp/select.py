@@ -1,6 +1,7 @@
 """Grasp selection (Robo-ABC Sec. 3.4): g* = argmin ||t(g) - p*|| over feasible candidates.
 
-Feasible means, in the order checked (cheap first):
+A candidate is *feasible* when the hand can execute it without hitting anything it has
+seen: checked in this order (cheap first):
 1. width <= ``max_width`` (0.08 m, the Franka hand's opening) and > 0;
 2. the approach is not from below the table: approach . up <= ``max_approach_up``;
 3. the open fingers and the palm stay ``table_margin`` above the table top (world z);
@@ -8,6 +9,12 @@ Feasible means, in the order checked (cheap first):
 5. the grasp and the pre-grasp pose are reachable by IK within tolerance (a Panda in a
    private PyBullet client), checked lazily, nearest candidate first, so only a few IK
    solves run.
+Among feasible candidates, those that are *part-consistent* go first (when the caller gives
+the object points and which of them lie on the local part around p*,
+:mod:`runtime.grasp.part`): at least ``min_part_fraction`` of the object points within
+``contact_band`` inside the two finger pads (where the fingers first touch) lie on that
+part, so the jaw closes on the part p* is on and not on a neighbouring one. If none of them
+is reachable, the other feasible candidates follow, nearest first.
 t(g) is compared the way the paper compares AnyGrasp's output: graspnet's translation is
 the point where the gripper meets the object surface, with the fingertips ``depth``
 further in. Our translation is the fingertip midpoint, so t(g) = translation -
@@ -27,6 +34,7 @@ import numpy as np
 from runtime.grasp.candidates import (
     Grasp,
     GripperConfig,
+    _transform,
     collision_counts,
     table_clearance,
     to_panda_rotation,
@@ -46,6 +54,11 @@ class SelectConfig:
     score_weight: float = 0.03
     reference_depth: float = 0.015
     open_clearance: float = 0.012
+    # Part preference (when the local part around p* is known): candidates whose finger pads
+    # close on at least this share of part points go first (then the rest, nearest first).
+    min_part_fraction: float = 0.75
+    contact_band: float = 0.006  # object points this close inside each pad count as its contacts
+    part_candidates: int = 300  # the part test runs on at most this many nearest feasible candidates
 
 
 @dataclass
@@ -65,8 +78,11 @@ def select_grasp(
     up: np.ndarray = np.array([0.0, 0.0, 1.0]),
     cfg: SelectConfig = SelectConfig(),
     gripper: GripperConfig = GripperConfig(),
+    object_points: np.ndarray | None = None,
+    on_part: np.ndarray | None = None,
 ) -> Selection:
-    """Pick the feasible grasp nearest to p*; ``kinematics.reachable(pos, panda_rot)`` does IK."""
+    """Pick the feasible grasp nearest to p*, part-consistent ones first (``object_points``
+    [N, 3] with the boolean ``on_part`` [N]); ``kinematics.reachable(pos, panda_rot)`` does IK."""
     counts = {"candidates": len(candidates)}
     if not candidates:
         return Selection(None, None, counts, "no grasp candidates")
@@ -100,6 +116,13 @@ def select_grasp(
     dist = np.linalg.norm(refs - np.asarray(p_star, float), axis=1)
     cost = dist - cfg.score_weight * scores
     order = [i for i in np.argsort(cost, kind="stable") if ok[i]]
+    if object_points is not None and on_part is not None and np.any(on_part) and order:
+        head = np.array(order[: cfg.part_candidates])
+        frac = part_fractions(np.asarray(object_points, float), np.asarray(on_part, bool), rots[head], ts[head],
+                              widths[head], gripper, cfg.contact_band)
+        good = set(head[frac >= cfg.min_part_fraction].tolist())
+        counts["part"] = len(good)
+        order = [i for i in order if i in good] + [i for i in order if i not in good]
     if not cfg.check_ik or kinematics is None:
         i = order[0]
         counts["ik"] = None
@@ -120,3 +143,27 @@ def select_grasp(
             )
     counts["ik_checked"] = tried
     return Selection(None, None, counts, f"none of the {tried} nearest feasible grasps is reachable by IK")
+
+
+def part_fractions(
+    points: np.ndarray, on_part: np.ndarray, rots: np.ndarray, centres: np.ndarray, widths: np.ndarray,
+    g: GripperConfig, band: float, chunk: int = 128,
+) -> np.ndarray:
+    """Per grasp: the share of part points among the object points the finger pads close on
+    first (inside the pads' footprint, within ``band`` of each pad's closed-on face, i.e.
+    ``|y|`` in [w/2 - band, w/2 + tolerance]); 0 where the pads touch nothing observed."""
+    out = np.zeros(len(rots))
+    if len(points) == 0:
+        return out
+    for s in range(0, len(rots), chunk):
+        q = _transform(points, centres[s : s + chunk], rots[s : s + chunk])
+        x, y, z = q[..., 0], q[..., 1], q[..., 2]
+        w2 = (widths[s : s + chunk] / 2)[:, None]
+        pad = (
+            (x <= g.tip_offset) & (x >= g.tip_offset - g.finger_depth) & (np.abs(z) <= g.finger_width / 2)
+            & (np.abs(y) >= w2 - band) & (np.abs(y) <= w2 + g.collision_tolerance)
+        )
+        n = pad.sum(axis=1)
+        hit = (pad & on_part[None]).sum(axis=1)
+        out[s : s + chunk] = np.where(n > 0, hit / np.maximum(n, 1), 0.0)
+    return out
