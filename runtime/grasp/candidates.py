@@ -41,7 +41,7 @@ class GripperConfig:
     palm_height: float = 0.065  # along gripper z
     open_clearance: float = 0.012  # each finger opens this much wider than the object ...
     # ... or, for a part too wide for that, as wide as the hand opens, if that leaves this much
-    min_open_clearance: float = 0.005
+    min_open_clearance: float = 0.012
     # observed points this close outside the enclosed part's edges still count as the part
     # (voxel averaging and depth noise move surface points by a few millimetres)
     collision_tolerance: float = 0.004
@@ -311,7 +311,8 @@ def collision_counts(
         x, y, z = q[..., 0], q[..., 1], q[..., 2]
         w2 = widths[s : s + chunk] / 2
         half = open_half_width(widths[s : s + chunk], g)[:, None]
-        in_x = (x <= g.tip_offset) & (x >= g.tip_offset - g.finger_depth)
+        # the whole finger, pad and the stretch back to the palm (a wall there would cut it)
+        in_x = (x <= g.tip_offset) & (x >= -g.palm_offset)
         in_z = np.abs(z) <= g.finger_width / 2
         # the fingers' sweep: from the object's edge out to the open finger's outer face
         in_y = (np.abs(y) > w2[:, None] + g.collision_tolerance) & (np.abs(y) <= half + g.finger_thickness)

@@ -7,7 +7,7 @@ home -> pre-grasp (``pregrasp_distance`` back along the approach, joint-space mo
 (drawer, door handle) the lift is replaced by a pull of ``pull_distance`` along
 ``grasp.info["pull_direction"]`` (the planner's estimate of the outward normal of the face
 the handle is mounted on, :mod:`runtime.grasp.pull`), or, without one, horizontally
-(:func:`pull_direction`).
+(:func:`pull_direction`); the pull then follows the handle's own motion (a door's arc).
 
 Scoring:
 - lift success (free objects): the object's base rose at least ``success_height`` and
@@ -50,6 +50,11 @@ class SimConfig:
     lift_time: float = 1.0
     hold_time: float = 1.0
     pull_distance: float = 0.10
+    # The pull follows the handle: each step starts from where the hand is and heads along the
+    # pull direction turned this much (0-1) towards the hand's measured motion, so a door's arc
+    # (or any constrained path) is followed instead of fought; at most pull_time_factor x lift_time.
+    pull_follow: float = 0.5
+    pull_time_factor: float = 2.0
     success_height: float = 0.10
     # Bullet's point contacts have no torsional friction; a finger pad's contact patch has.
     # Bullet combines spinning friction as spin_a * lateral_b + spin_b * lateral_a (metres), so
@@ -239,6 +244,33 @@ class GraspScene:
             self.robot.hold_arm(q)
             self._step(min(seg, steps - s), rec, on_step)
 
+    def _pull(self, start, direction, rot_panda, rec, on_step=None):
+        """Pull the closed hand ``pull_distance`` along a path that starts along ``direction``
+        and bends with the handle's own motion (a door swings on an arc, a drawer slides
+        straight): each segment re-solves IK from the hand's measured position."""
+        cfg = self.cfg
+        seg = cfg.ik_every
+        n_seg = max(int(round(cfg.lift_time / cfg.timestep / seg)), 1)
+        step_len = cfg.pull_distance / n_seg
+        d = np.asarray(direction, float) / max(np.linalg.norm(direction), 1e-9)
+        pos = np.asarray(start, float)
+        travelled = 0.0
+        for _ in range(int(np.ceil(n_seg * cfg.pull_time_factor))):
+            if travelled >= cfg.pull_distance:
+                break
+            target = pos + step_len * d
+            q, _, _ = self.robot.ik(target, rot_panda, rest=self.robot.arm_q())
+            self.robot.hold_arm(q)
+            self._step(seg, rec, on_step)
+            new = self.robot.target_pose()[0]
+            moved = new - pos
+            dist = float(np.linalg.norm(moved))
+            if dist > 0.3 * step_len:
+                d = (1 - cfg.pull_follow) * d + cfg.pull_follow * moved / dist
+                d /= max(np.linalg.norm(d), 1e-9)
+            travelled += max(float(moved @ d), 0.0)
+            pos = new
+
     def execute(self, grasp: Grasp, video_path=None, camera: dict | None = None) -> SimResult:
         """Run the grasp on the object added with :meth:`add_object` and score it."""
         cfg, p = self.cfg, self.p
@@ -312,7 +344,7 @@ class GraspScene:
             given = grasp.info.get("pull_direction")
             back = pull_direction(approach, centre) if given is None else np.asarray(given, float)
             back = back / max(np.linalg.norm(back), 1e-9)
-            self._cartesian(centre, centre + cfg.pull_distance * back, rot, cfg.lift_time, rec, watch)
+            self._pull(centre, back, rot, rec, watch)
         else:
             phase["name"] = "lift"
             top = centre + np.array([0.0, 0.0, cfg.lift_height])
