@@ -141,7 +141,7 @@ class GraspPlanner:
             # the arm's transfer height: above everything observed near the object
             sel.grasp.info["clear_z"] = float(scene_pts[:, 2].max() + cfg.transfer_clearance)
             # which way the handle would come out, should the object turn out to be fixed
-            normal = support_normal(scene_pts, sel.grasp.translation, cfg.pull)
+            normal = support_normal(scene_pts, sel.grasp.translation, cfg.pull, approach=sel.grasp.approach)
             if normal is not None:
                 sel.grasp.info["pull_direction"] = [float(v) for v in normal]
         return GraspPlan(

@@ -3,8 +3,8 @@
 A drawer slides, and a door starts to swing, along the normal of its front; the robot sees
 that front in the depth image around the handle. :func:`support_normal` fits planes
 (seeded RANSAC) to the observed scene points near the grasp, leaving out the handle itself,
-and returns the normal of the nearest plane the grasp centre stands in front of, pointing
-from the surface towards the handle. The grasp planner stores it as
+and returns the normal of the best supported plane that the grasp centre stands in front of
+and that faces the hand, pointing from the surface towards the handle. The grasp planner stores it as
 ``grasp.info["pull_direction"]``; the simulated executor pulls a fixed object's handle
 along it (a door's arc departs from that line by ``s^2 / 2r``: about 1.5 cm after a 10 cm
 pull at a 0.3 m radius, which the grip absorbs).
@@ -29,6 +29,8 @@ class PullConfig:
     min_inliers: int = 60
     min_offset: float = 0.006  # the grasp centre must stand this far in front of the plane ...
     max_offset: float = 0.08  # ... and no farther
+    # ... and, given the grasp's approach, the plane must face the hand: normal . -approach at least this
+    min_facing: float = 0.3
     max_points: int = 3000  # subsampled (seeded) above this
     seed: int = 0
 
@@ -64,9 +66,12 @@ def fit_plane(points: np.ndarray, rng: np.random.Generator, cfg: PullConfig) -> 
     return nrm2, d2, inl
 
 
-def support_normal(scene_points: np.ndarray | None, centre: np.ndarray, cfg: PullConfig = PullConfig()) -> np.ndarray | None:
-    """Outward unit normal of the surface behind the grasp centre (towards the handle), or
-    None when no plane with enough support lies ``min_offset``-``max_offset`` behind it."""
+def support_normal(
+    scene_points: np.ndarray | None, centre: np.ndarray, cfg: PullConfig = PullConfig(), approach: np.ndarray | None = None
+) -> np.ndarray | None:
+    """Outward unit normal of the surface behind the grasp centre (towards the handle): of the
+    planes ``min_offset``-``max_offset`` behind it (and facing the hand, ``min_facing``, when
+    the grasp's ``approach`` is given), the best supported one; None when there is none."""
     if scene_points is None or len(scene_points) == 0:
         return None
     centre = np.asarray(centre, float)
@@ -85,9 +90,10 @@ def support_normal(scene_points: np.ndarray | None, centre: np.ndarray, cfg: Pul
         off = float(nrm @ centre - d)
         if off < 0:
             nrm, off = -nrm, -off
-        if cfg.min_offset <= off <= cfg.max_offset:
-            found.append((off, nrm))
+        facing = approach is None or float(-(nrm @ np.asarray(approach, float))) >= cfg.min_facing
+        if cfg.min_offset <= off <= cfg.max_offset and facing:
+            found.append((int(inl.sum()), nrm))
         pts = pts[~inl]
     if not found:
         return None
-    return min(found, key=lambda f: f[0])[1]
+    return max(found, key=lambda f: f[0])[1]

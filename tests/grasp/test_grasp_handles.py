@@ -72,6 +72,12 @@ def test_support_normal_is_the_face_behind_the_handle():
     assert support_normal(bar, centre) is None
     assert support_normal(None, centre) is None
     assert support_normal(wall[:20], centre) is None
+    # a shelf just under the handle: the plane that faces the hand is the one pulled from
+    rng = np.random.default_rng(1)
+    shelf = centre + np.array([0.0, 0.0, -0.03]) + np.c_[rng.uniform(-0.07, 0.07, (3000, 2)), np.zeros(3000)]
+    both = np.concatenate([wall, shelf, bar])
+    assert support_normal(both, centre, approach=-n) @ n > 0.99
+    assert support_normal(both, centre, approach=-UP) @ UP > 0.99
     # a face farther than max_offset does not count
     assert support_normal(np.concatenate([wall - 0.2 * n, bar]), centre, PullConfig(max_offset=0.08)) is None
 
