@@ -345,9 +345,17 @@ def sample_antipodal(
     because one view rarely sees both sides of a thin part, from horizontal axes across
     the part's long axis ("enclosure" axes: the fingers' sweep must find the part and
     nothing else). Each axis gets approach directions perpendicular to it, the most
-    top-down first. Every candidate is pushed ``grasp_depth`` past the first surface,
-    raised to clear the table, re-centred on the part it encloses, and rejected if the
-    open fingers or the palm would hit observed points. Score in [0, 1]: how top-down
+    top-down first. Seeds above ``vertical_min_height`` also get vertical closings with
+    horizontal (and tilted) approaches: across the bar when the seed lies on a roughly
+    horizontal bar (a drawer handle, a door lever: :func:`bar_rotations`), else from
+    ``vertical_yaws`` directions. Every candidate is pushed ``grasp_depth`` past the first
+    surface, raised to clear the table, re-centred on the part it encloses, and kept only
+    if it is *feasible here*: the enclosed part is between ``min_width`` and the usable
+    opening wide, and neither the open fingers (pad and the stretch back to the palm) nor
+    the palm would hit an observed point. An enclosure candidate not kept at ``grasp_depth``
+    (typically: its fingertips would hit the face behind a bar) is tried again at each of
+    ``fallback_depths``, kept only if the part is thin enough (<= twice that depth) that
+    the closing line still passes through its middle. Score in [0, 1]: how top-down
     the approach is, how antipodal the enclosed part's normals are, and how narrow the
     grasp is (across a handle rather than along it), weighted by ``w_*``.
     """
