@@ -39,7 +39,9 @@ class GripperConfig:
     palm_depth: float = 0.06
     palm_width: float = 0.21  # along closing
     palm_height: float = 0.065  # along gripper z
-    open_clearance: float = 0.012  # each finger opens this much wider than the object
+    open_clearance: float = 0.012  # each finger opens this much wider than the object ...
+    # ... or, for a part too wide for that, as wide as the hand opens, if that leaves this much
+    min_open_clearance: float = 0.012
     # observed points this close outside the enclosed part's edges still count as the part
     # (voxel averaging and depth noise move surface points by a few millimetres)
     collision_tolerance: float = 0.004
@@ -63,10 +65,23 @@ class SamplerConfig:
     vertical_tilts_deg: tuple[float, ...] = (0.0, 45.0)  # those approaches also tilted this much downwards
     # ... only for seeds this high above the table (lower, the palm would hit it anyway)
     vertical_min_height: float = 0.04
+    # Bars (a local long axis within ``bar_max_slope_deg`` of horizontal: a drawer handle, a door
+    # lever, a rail) also get approaches aligned with the bar: horizontal, across it from either
+    # side (the collision check drops the side into the face it is mounted on), turned about the
+    # vertical by these yaws and tilted downwards by ``bar_tilts_deg``; fingers above and below the
+    # bar (these replace the ``vertical_yaws`` approaches for such a seed). Yawed approaches reach a
+    # handle whose face is turned away from the robot; tilted ones keep the palm (0.21 m wide along
+    # the closing axis) off the table under a low handle.
+    bar_yaws_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
+    bar_tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)
+    bar_max_slope_deg: float = 30.0
     approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     focus_fraction: float = 0.7  # share of seeds drawn near p* (the rest uniformly)
     focus_radius: float = 0.03
     grasp_depth: float = 0.015  # grasp centre sits this far below the first surface hit
+    # an enclosure candidate whose fingers would hit something at grasp_depth is tried again this
+    # shallow (a bar close to the face it is mounted on: the fingertips must stop short of the face)
+    fallback_depths: tuple[float, ...] = (0.008,)
     segment_gap: float = 0.008  # a gap this wide along the closing line separates two parts
     min_region_points: int = 4
     table_z: float | None = 0.0  # world z of the table top (None: no table known)
@@ -215,6 +230,33 @@ def frames_from_axes(closing: np.ndarray, up: np.ndarray, angles: np.ndarray, fa
     return np.stack(rots, axis=1).reshape(-1, 3, 3)
 
 
+def bar_rotations(
+    axis: np.ndarray, up: np.ndarray, yaws_deg, tilts_deg, max_slope_deg: float = 30.0
+) -> np.ndarray:
+    """Grasp frames [K, 3, 3] across a roughly horizontal bar with long axis ``axis``: the
+    approach is horizontal and perpendicular to the bar (from both sides), turned about the
+    vertical by each yaw and tilted downwards by each tilt; the closing axis is the vertical
+    tilted with it (fingers above and below the bar). Empty if the bar is steeper than
+    ``max_slope_deg``."""
+    up = _unit(np.asarray(up, float))
+    a = np.asarray(axis, float)
+    a_h = a - (a @ up) * up
+    if np.linalg.norm(a_h) < np.cos(np.deg2rad(max_slope_deg)) * max(np.linalg.norm(a), 1e-9):
+        return np.zeros((0, 3, 3))
+    across = _unit(np.cross(up, _unit(a_h)))
+    out = []
+    for side in (1.0, -1.0):
+        h0 = side * across
+        side_dir = np.cross(up, h0)
+        for yaw in np.deg2rad(np.asarray(yaws_deg, float)):
+            h = np.cos(yaw) * h0 + np.sin(yaw) * side_dir
+            for tilt in np.deg2rad(np.asarray(tilts_deg, float)):
+                x = np.cos(tilt) * h - np.sin(tilt) * up
+                y = np.sin(tilt) * h + np.cos(tilt) * up
+                out.append(np.stack([x, y, np.cross(x, y)], axis=1))
+    return np.array(out)
+
+
 def _transform(points: np.ndarray, centres: np.ndarray, rots: np.ndarray) -> np.ndarray:
     """World points into each gripper frame: [C, N, 3] (q = R^T (p - c), as row vectors p R)."""
     return np.matmul(points[None] - centres[:, None], rots)
@@ -246,6 +288,17 @@ def table_clearance(rot: np.ndarray, centre: np.ndarray, opening, g: GripperConf
     return gripper_corners(rot, centre, opening, g)[:, :, 2].min(axis=1) - table_z
 
 
+def usable_width(g: GripperConfig) -> float:
+    """The widest part the hand closes on: its opening less the smallest pre-shape clearance."""
+    return g.max_width - 2 * g.min_open_clearance
+
+
+def open_half_width(widths, g: GripperConfig) -> np.ndarray:
+    """Half the pre-shape opening for parts ``widths`` wide: ``open_clearance`` wider per
+    side, capped at the hand's opening."""
+    return np.minimum(np.asarray(widths, float) / 2 + g.open_clearance, g.max_width / 2)
+
+
 def collision_counts(
     scene_points: np.ndarray, rots: np.ndarray, centres: np.ndarray, widths: np.ndarray, g: GripperConfig, chunk: int = 256
 ) -> np.ndarray:
@@ -256,11 +309,13 @@ def collision_counts(
     for s in range(0, len(rots), chunk):
         q = _transform(scene_points, centres[s : s + chunk], rots[s : s + chunk])
         x, y, z = q[..., 0], q[..., 1], q[..., 2]
-        half = (widths[s : s + chunk] / 2 + g.open_clearance)[:, None]
-        in_x = (x <= g.tip_offset) & (x >= g.tip_offset - g.finger_depth)
+        w2 = widths[s : s + chunk] / 2
+        half = open_half_width(widths[s : s + chunk], g)[:, None]
+        # the whole finger, pad and the stretch back to the palm (a wall there would cut it)
+        in_x = (x <= g.tip_offset) & (x >= -g.palm_offset)
         in_z = np.abs(z) <= g.finger_width / 2
         # the fingers' sweep: from the object's edge out to the open finger's outer face
-        in_y = (np.abs(y) > half - g.open_clearance + g.collision_tolerance) & (np.abs(y) <= half + g.finger_thickness)
+        in_y = (np.abs(y) > w2[:, None] + g.collision_tolerance) & (np.abs(y) <= half + g.finger_thickness)
         fingers = in_x & in_z & in_y
         palm = (
             (x <= -g.palm_offset)
@@ -290,9 +345,17 @@ def sample_antipodal(
     because one view rarely sees both sides of a thin part, from horizontal axes across
     the part's long axis ("enclosure" axes: the fingers' sweep must find the part and
     nothing else). Each axis gets approach directions perpendicular to it, the most
-    top-down first. Every candidate is pushed ``grasp_depth`` past the first surface,
-    raised to clear the table, re-centred on the part it encloses, and rejected if the
-    open fingers or the palm would hit observed points. Score in [0, 1]: how top-down
+    top-down first. Seeds above ``vertical_min_height`` also get vertical closings with
+    horizontal (and tilted) approaches: across the bar when the seed lies on a roughly
+    horizontal bar (a drawer handle, a door lever: :func:`bar_rotations`), else from
+    ``vertical_yaws`` directions. Every candidate is pushed ``grasp_depth`` past the first
+    surface, raised to clear the table, re-centred on the part it encloses, and kept only
+    if it is *feasible here*: the enclosed part is between ``min_width`` and the usable
+    opening wide, and neither the open fingers (pad and the stretch back to the palm) nor
+    the palm would hit an observed point. An enclosure candidate not kept at ``grasp_depth``
+    (typically: its fingertips would hit the face behind a bar) is tried again at each of
+    ``fallback_depths``, kept only if the part is thin enough (<= twice that depth) that
+    the closing line still passes through its middle. Score in [0, 1]: how top-down
     the approach is, how antipodal the enclosed part's normals are, and how narrow the
     grasp is (across a handle rather than along it), weighted by ``w_*``.
     """
@@ -372,8 +435,13 @@ def sample_antipodal(
     centres = np.repeat(centres, na, axis=0)
     kinds = np.repeat(kinds, na)
     owners = np.repeat(owners, na)
+    # fingers closing along the (tilted) vertical, approaching horizontally: across the bar for a
+    # seed on a horizontal bar, else from ``vertical_yaws`` directions all around
+    useeds = np.array(sorted(set(owners.tolist())), int)
+    if cfg.table_z is not None:
+        useeds = useeds[pts[useeds] @ up - cfg.table_z >= cfg.vertical_min_height]
+    world_v = np.zeros((0, 3, 3))
     if cfg.vertical_yaws > 0:
-        # horizontal approaches all around, fingers closing along the vertical
         side = np.cross(up, np.array([1.0, 0.0, 0.0]))
         side = _unit(side if np.linalg.norm(side) > 1e-3 else np.cross(up, np.array([0.0, 1.0, 0.0])))
         other = np.cross(side, up)
@@ -385,14 +453,21 @@ def sample_antipodal(
                 x = np.cos(tilt) * h - np.sin(tilt) * up
                 y = np.sin(tilt) * h + np.cos(tilt) * up
                 vr.append(np.stack([x, y, np.cross(x, y)], axis=1))
-        vr = np.array(vr)
-        useeds = np.array(sorted(set(owners.tolist())), int)
-        if cfg.table_z is not None:
-            useeds = useeds[pts[useeds] @ up - cfg.table_z >= cfg.vertical_min_height]
-        rots = np.concatenate([rots, np.tile(vr, (len(useeds), 1, 1))])
-        centres = np.concatenate([centres, np.repeat(pts[useeds], len(vr), axis=0)])
-        kinds = np.concatenate([kinds, np.ones(len(useeds) * len(vr), int)])
-        owners = np.concatenate([owners, np.repeat(useeds, len(vr))])
+        world_v = np.array(vr)
+    extra_r, extra_c, extra_o = [rots], [centres], [owners]
+    for s in useeds:
+        br = np.zeros((0, 3, 3))
+        if cfg.bar_yaws_deg:
+            br = bar_rotations(long_axis[s], up, cfg.bar_yaws_deg, cfg.bar_tilts_deg, cfg.bar_max_slope_deg)
+        if not len(br):
+            br = world_v
+        if len(br):
+            extra_r.append(br)
+            extra_c.append(np.repeat(pts[s][None], len(br), axis=0))
+            extra_o.append(np.full(len(br), s))
+    n_old = len(rots)
+    rots, centres, owners = np.concatenate(extra_r), np.concatenate(extra_c), np.concatenate(extra_o)
+    kinds = np.concatenate([kinds, np.ones(len(rots) - n_old, int)])
 
     # Evaluate seed by seed on the points near the seed only (bounded cost on big objects).
     scene_tree = cKDTree(scene)
@@ -403,21 +478,37 @@ def sample_antipodal(
         sel = owners == s
         li = np.array(tree.query_ball_point(pts[s], reach_obj), int)
         si = np.array(scene_tree.query_ball_point(pts[s], reach_scene), int)
-        res = _evaluate(pts[li], normals[li], scene[si], rots[sel], centres[sel], kinds[sel], up, cfg, gripper)
+        r_s, c_s, k_s = rots[sel], centres[sel], kinds[sel]
+        res, kept = _evaluate(pts[li], normals[li], scene[si], r_s, c_s, k_s, up, cfg, gripper, cfg.grasp_depth)
         out.extend(res)
+        for depth in cfg.fallback_depths:
+            left = np.setdiff1d(np.nonzero(k_s == 1)[0], kept)
+            if not len(left):
+                break
+            # only while the closing line still passes through the part's middle (a thin bar)
+            res, kept2 = _evaluate(pts[li], normals[li], scene[si], r_s[left], c_s[left], k_s[left], up, cfg,
+                                   gripper, depth, max_width=2 * depth + cfg.voxel_size)
+            out.extend(res)
+            kept = np.concatenate([kept, left[kept2]])
     return out
 
 
-def _evaluate(pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig) -> list[Grasp]:
-    """Depth, table, enclosure and collision steps for one seed's candidates."""
+def _evaluate(
+    pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig, depth: float,
+    max_width: float | None = None,
+) -> tuple[list[Grasp], np.ndarray]:
+    """Depth, table, enclosure and collision steps for one seed's candidates; returns the
+    grasps and the indices (into the inputs) of the candidates they come from."""
+    none = (np.zeros(0, int))
     if len(pts) < cfg.min_region_points:
-        return []
-    # -- push enclosure candidates grasp_depth past the first surface on the approach line
+        return [], none
+    idx = np.arange(len(rots))
+    # -- push enclosure candidates ``depth`` past the first surface on the approach line
     q = _transform(pts, centres, rots)
     line = (np.abs(q[..., 1]) <= g.finger_thickness / 2) & (np.abs(q[..., 2]) <= g.finger_width / 2)
     first = np.where(line, q[..., 0], np.inf).min(axis=1)
     first = np.where(np.isfinite(first), first, 0.0)
-    shift = np.where(kinds == 1, first + cfg.grasp_depth, 0.0)
+    shift = np.where(kinds == 1, first + depth, 0.0)
     centres = centres + shift[:, None] * rots[:, :, 0]
 
     # -- raise to clear the table (along -approach; only when the approach goes downwards)
@@ -464,17 +555,21 @@ def _evaluate(pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig,
         ok, (np.abs((n_lo * yaxis).sum(1)) + np.abs((n_hi * yaxis).sum(1))) / 2, 0.0
     )
     centres = centres + ((hi + lo) / 2)[:, None] * rots[:, :, 1]
-    keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= g.max_width - 2 * g.open_clearance)
+    keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= usable_width(g))
+    if max_width is not None:
+        keep &= widths <= max_width
     if not keep.any():
-        return []
+        return [], none
     rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]
+    idx = idx[keep]
 
     # -- the open fingers and the palm must not hit observed points
     hits = collision_counts(scene, rots, centres, widths, g, cfg.chunk)
     keep = hits == 0
     rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]
+    idx = idx[keep]
     top = np.clip(-(rots[:, :, 0] @ up), 0.0, 1.0)
-    narrow = 1.0 - widths / (g.max_width - 2 * g.open_clearance)
+    narrow = np.clip(1.0 - widths / (g.max_width - 2 * g.open_clearance), 0.0, 1.0)
     score = cfg.w_top * top + cfg.w_antipodal * quality + cfg.w_narrow * narrow
     return [
         Grasp(
@@ -483,6 +578,7 @@ def _evaluate(pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig,
             float(widths[i]),
             float(score[i]),
             source="antipodal" if kinds[i] == 0 else "enclosure",
+            info={"depth": float(depth)} if kinds[i] == 1 else {},
         )
         for i in range(len(rots))
-    ]
+    ], idx

@@ -4,8 +4,10 @@ Execution (all at 240 Hz, position control, deterministic in DIRECT mode):
 home -> pre-grasp (``pregrasp_distance`` back along the approach, joint-space move)
 -> straight-line approach -> close the fingers with ``finger_force`` -> lift
 ``lift_height`` straight up -> hold ``hold_time``. For an object fixed to the world
-(drawer, door handle) the lift is replaced by a horizontal pull of ``pull_distance``
-(:func:`pull_direction`).
+(drawer, door handle) the lift is replaced by a pull of ``pull_distance`` along
+``grasp.info["pull_direction"]`` (the planner's estimate of the outward normal of the face
+the handle is mounted on, :mod:`runtime.grasp.pull`), or, without one, horizontally
+(:func:`pull_direction`); the pull then follows the handle's own motion (a door's arc).
 
 Scoring:
 - lift success (free objects): the object's base rose at least ``success_height`` and
@@ -48,9 +50,18 @@ class SimConfig:
     lift_time: float = 1.0
     hold_time: float = 1.0
     pull_distance: float = 0.10
+    # The pull follows the handle: each step starts from where the hand is and heads along the
+    # pull direction turned this much (0-1) towards the hand's measured motion, so a door's arc
+    # (or any constrained path) is followed instead of fought; at most pull_time_factor x lift_time.
+    pull_follow: float = 0.5
+    pull_time_factor: float = 2.0
     success_height: float = 0.10
     # Bullet's point contacts have no torsional friction; a finger pad's contact patch has.
-    # Combined coefficient (metres) = finger's * object's, so the object's is set to 1.
+    # Bullet combines spinning friction as spin_a * lateral_b + spin_b * lateral_a (metres), so
+    # the fingers carry this value, the object none: finger-object torsion = this * the object's
+    # lateral friction (about 1 N m per pad at 100 N). (An object spin of 1 would make every
+    # contact of the object, the table's included, resist twisting as a 1 m wide patch: a door
+    # held in the fingers could not turn on its hinge.)
     pad_torsional_friction: float = 0.01
     pull_success: float = 0.03  # metres the handle must move with the pull
     hit_fraction: float = 0.5
@@ -185,7 +196,7 @@ class GraspScene:
         self.obj = spawn(self.client)
         p = self.p
         for link in range(-1, p.getNumJoints(self.obj.body_id, physicsClientId=self.client)):
-            p.changeDynamics(self.obj.body_id, link, spinningFriction=1.0, physicsClientId=self.client)
+            p.changeDynamics(self.obj.body_id, link, spinningFriction=0.0, physicsClientId=self.client)
         for link in FINGER_LINKS:
             p.changeDynamics(self.robot.body, link, spinningFriction=self.cfg.pad_torsional_friction,
                              physicsClientId=self.client)
@@ -232,6 +243,33 @@ class GraspScene:
             q, _, _ = self.robot.ik(target, rot_panda, rest=self.robot.arm_q())
             self.robot.hold_arm(q)
             self._step(min(seg, steps - s), rec, on_step)
+
+    def _pull(self, start, direction, rot_panda, rec, on_step=None):
+        """Pull the closed hand ``pull_distance`` along a path that starts along ``direction``
+        and bends with the handle's own motion (a door swings on an arc, a drawer slides
+        straight): each segment re-solves IK from the hand's measured position."""
+        cfg = self.cfg
+        seg = cfg.ik_every
+        n_seg = max(int(round(cfg.lift_time / cfg.timestep / seg)), 1)
+        step_len = cfg.pull_distance / n_seg
+        d = np.asarray(direction, float) / max(np.linalg.norm(direction), 1e-9)
+        pos = np.asarray(start, float)
+        travelled = 0.0
+        for _ in range(int(np.ceil(n_seg * cfg.pull_time_factor))):
+            if travelled >= cfg.pull_distance:
+                break
+            target = pos + step_len * d
+            q, _, _ = self.robot.ik(target, rot_panda, rest=self.robot.arm_q())
+            self.robot.hold_arm(q)
+            self._step(seg, rec, on_step)
+            new = self.robot.target_pose()[0]
+            moved = new - pos
+            dist = float(np.linalg.norm(moved))
+            if dist > 0.3 * step_len:
+                d = (1 - cfg.pull_follow) * d + cfg.pull_follow * moved / dist
+                d /= max(np.linalg.norm(d), 1e-9)
+            travelled += max(float(moved @ d), 0.0)
+            pos = new
 
     def execute(self, grasp: Grasp, video_path=None, camera: dict | None = None) -> SimResult:
         """Run the grasp on the object added with :meth:`add_object` and score it."""
@@ -303,8 +341,10 @@ class GraspScene:
 
         if obj.fixed:
             phase["name"] = "pull"
-            back = pull_direction(approach, centre)
-            self._cartesian(centre, centre + cfg.pull_distance * back, rot, cfg.lift_time, rec, watch)
+            given = grasp.info.get("pull_direction")
+            back = pull_direction(approach, centre) if given is None else np.asarray(given, float)
+            back = back / max(np.linalg.norm(back), 1e-9)
+            self._pull(centre, back, rot, rec, watch)
         else:
             phase["name"] = "lift"
             top = centre + np.array([0.0, 0.0, cfg.lift_height])
