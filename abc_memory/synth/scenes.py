@@ -4,9 +4,11 @@ World frame (shared with the grasp runtime): z up, the table top at z = 0, the
 Franka base at (0, 0, 0) facing +x (not rendered). The object rests on the table
 at x in [0.45, 0.65], y in [-0.15, 0.15]; portable objects are dropped and
 settled with physics so the saved pose is stable; drawers and door handles are
-fixed, their front turned 45-65 degrees sideways from the camera so that both the
-camera and the arm can reach the handle. The camera sits at about (1.1, 0, 0.6)
-looking at (0.55, 0, 0.05).
+fixed, their front turned 15-35 degrees sideways from facing the robot, and seen by a
+camera beside the robot's base (over its shoulder, on the side the front turns to),
+since a robot opens a drawer or a door from the side its handle is on. Otherwise the
+camera sits at about (1.1, 0, 0.6), across the table from the robot, looking at
+(0.55, 0, 0.05).
 
 Layout of ``OUT/<category>/<scene_id>/``: ``rgb.png``, ``depth.npy`` (float32,
 metres along the optical axis), ``camera.json`` (intrinsics, OpenCV
@@ -46,7 +48,10 @@ class SceneConfig:
     target_jitter_m: float = 0.015
     x_range: tuple[float, float] = (0.45, 0.65)
     y_range: tuple[float, float] = (-0.15, 0.15)
-    stationary_yaw_deg: tuple[float, float] = (45.0, 65.0)
+    # drawers and doors: the front faces the robot (-x), turned this far towards the camera's side,
+    # and the camera sits beside the robot's base (y mirrored to that side), looking at the handle
+    stationary_yaw_deg: tuple[float, float] = (15.0, 35.0)
+    stationary_camera_eye: tuple[float, float, float] = (-0.05, 0.4, 0.75)
     settle_steps: int = 360
     physics_hz: float = 240.0
     texture_px: int = 1024
@@ -118,8 +123,11 @@ def render_scene(category: str, seed: int, scene_dir: Path, scene_id: str, confi
     x = float(rng.uniform(*config.x_range))
     y = float(rng.uniform(*config.y_range))
     c = np.array(spec.center())
+    side = 1.0
     if spec.fixed:
-        yaw = math.radians(float(rng.uniform(*config.stationary_yaw_deg))) * (1 if rng.uniform() < 0.5 else -1)
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        # the front (object +x) faces -x, towards the robot, turned towards the camera's side (+-y)
+        yaw = math.pi - side * math.radians(float(rng.uniform(*config.stationary_yaw_deg)))
     else:
         yaw = float(rng.uniform(-math.pi, math.pi))
         h = np.array(spec.grasp["center"][:2]) - c[:2]
@@ -137,8 +145,14 @@ def render_scene(category: str, seed: int, scene_dir: Path, scene_id: str, confi
         cw = Rs @ c + np.array(spos)
         spos = [spos[0] + x - cw[0], spos[1] + y - cw[1], spos[2]]
         pos, orn = np.array(spos), tuple(sorn)
-    eye = np.array(config.camera_eye) + rng.uniform(-1, 1, 3) * config.eye_jitter_m
-    target = np.array(config.camera_target) + rng.uniform(-1, 1, 3) * config.target_jitter_m
+    if spec.fixed:
+        ex, ey, ez = config.stationary_camera_eye
+        eye = np.array([ex, side * ey, ez]) + rng.uniform(-1, 1, 3) * config.eye_jitter_m
+        handle = O.quat_to_matrix(orn) @ np.array(spec.grasp["center"], float) + pos
+        target = handle + rng.uniform(-1, 1, 3) * config.target_jitter_m
+    else:
+        eye = np.array(config.camera_eye) + rng.uniform(-1, 1, 3) * config.eye_jitter_m
+        target = np.array(config.camera_target) + rng.uniform(-1, 1, 3) * config.target_jitter_m
     cam = look_at(eye, target)
     fy = config.fy
     W, H = config.width, config.height

@@ -12,8 +12,10 @@ the handle is mounted on, :mod:`runtime.grasp.pull`), or, without one, horizonta
 Scoring:
 - lift success (free objects): the object's base rose at least ``success_height`` and
   both fingers touch it at the end of the hold;
-- pull success (fixed objects: drawer on its slide, door on its hinge): both fingers still
-  touch the affordance part after the pull and the part moved at least ``pull_success``
+- pull success (fixed objects: drawer on its slide, door on its hinge): during the pull
+  and the hold, the part moved at least ``pull_success`` from where it was while both
+  fingers touched it (a door that swings on out of the grip after opening still counts;
+  a handle that slips before it moved does not)
   — fixed handles are scored on a real close-and-pull, not on the point alone (reported
   under ``lift_success`` with ``mode = "pull"``);
 - affordance hit: at the first simulation step with any finger-object contact, at least
@@ -97,10 +99,11 @@ class SimResult:
     sim_time: float
     reason: str = ""
     frames: int = 0
+    pull_motion_held: float = 0.0  # how far the part moved while both fingers touched it (pull mode)
 
     def to_json(self) -> dict:
         d = asdict(self)
-        for k in ("object_rise", "pull_motion", "sim_time"):
+        for k in ("object_rise", "pull_motion", "pull_motion_held", "sim_time"):
             d[k] = round(float(d[k]), 5)
         return d
 
@@ -317,12 +320,18 @@ class GraspScene:
         first: dict = {"links": [], "phase": None}
         phase = {"name": "move"}
 
+        aff_links = set(obj.affordance_links)
+        held = {"motion": 0.0}
+
         def watch():
             if first["phase"] is None:
                 cs = self._finger_contacts()
                 if cs:
                     first["links"] = [c[1] for c in cs]
                     first["phase"] = phase["name"]
+            if obj.fixed and phase["name"] in ("pull", "hold"):
+                if set(FINGER_LINKS) <= {c[0] for c in self._finger_contacts(aff_links)}:
+                    held["motion"] = max(held["motion"], float(np.linalg.norm(self._affordance_position() - aff0)))
 
         # move in joint space to above the pre-grasp, then straight down to it
         q0 = robot.arm_q()
@@ -357,23 +366,27 @@ class GraspScene:
         fingers = {c[0] for c in contacts}
         both = set(FINGER_LINKS) <= fingers
         rise = float(base1[2] - base0[2])
-        aff_links = set(obj.affordance_links)
         hits = [link for link in first["links"] if link in aff_links]
         hit = bool(first["links"]) and len(hits) / len(first["links"]) >= cfg.hit_fraction
         pull = 0.0
         if obj.fixed:
             pull = float(np.linalg.norm(self._affordance_position() - aff0))
-            on_part = {c[0] for c in self._finger_contacts(aff_links)}
-            success = set(FINGER_LINKS) <= on_part and pull >= cfg.pull_success
+            success = held["motion"] >= cfg.pull_success
             mode = "pull"
         else:
             success = both and rise >= cfg.success_height
             mode = "lift"
-        reason = "" if success else ("fingers lost the object" if not both else "object not raised/pulled enough")
+        if success:
+            reason = ""
+        elif obj.fixed:
+            reason = (f"the handle moved {held['motion'] * 100:.1f} cm while held (needs "
+                      f"{cfg.pull_success * 100:.0f} cm)")
+        else:
+            reason = "fingers lost the object" if not both else "object not raised enough"
         sim_time = (
             cfg.settle_time + cfg.move_time + 1.5 * cfg.approach_time + cfg.close_time + cfg.lift_time + cfg.hold_time
         )
         return SimResult(
             True, bool(success), hit, mode, sorted(set(first["links"])), first["phase"], rise, pull, both, ik_error,
-            sim_time, reason=reason, frames=rec.count if rec else 0,
+            sim_time, reason=reason, frames=rec.count if rec else 0, pull_motion_held=held["motion"],
         )

@@ -74,8 +74,8 @@ def test_door_lever_turns_in_the_grip(seed):
     assert res.executed and res.affordance_hit and res.first_contact_links == [4], res.to_json()
     # the door swings open well past the 3 cm mark (it stayed shut, < 1 cm, under a 1 m torsion patch)
     assert res.pull_motion >= 0.05, res.to_json()
-    if seed == 3:
-        assert res.lift_success, res.to_json()
+    # scored as opened: the lever moved >= 3 cm while both fingers held it
+    assert res.lift_success and res.pull_motion_held >= 0.03, res.to_json()
 
 
 def test_frisbee_is_lifted_by_a_rim_pinch(scenes):
@@ -85,3 +85,25 @@ def test_frisbee_is_lifted_by_a_rim_pinch(scenes):
     assert g is not None, out.reason
     assert g.approach[2] < -0.9 and g.width < 0.02  # from above, on the thin rim wall
     assert out.lift_success and out.affordance_hit, out.to_json()["sim"]
+
+
+def test_pull_is_not_scored_when_the_fingers_miss_the_handle():
+    """A hand that closes beside the lever and pulls moves nothing while holding it."""
+    from abc_memory.synth.objects import matrix_to_quat, sample_object
+
+    spec = sample_object("door_handle", 0)
+    yaw = np.radians(-150.0)
+    r = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    g = np.array(spec.grasp["center"])
+    pos = np.array([0.62, 0.0, 0.0]) - r @ np.array([g[0], g[1], 0.0])
+    obj = {"spec": spec.to_json(), "position": pos.tolist(), "orientation": list(matrix_to_quat(r)), "fixed": True}
+    n = r @ np.array([1.0, 0.0, 0.0])
+    c = r @ g + pos + np.array([0.0, 0.0, 0.12])  # 12 cm above the lever, in the air in front of the door
+    x = -n
+    y = np.array([0.0, 0.0, 1.0])
+    grasp = Grasp(np.stack([x, y, np.cross(x, y)], axis=1), c + 0.02 * n, spec.grasp["width"],
+                  info={"pull_direction": n.tolist()})
+    with GraspScene(SimConfig()) as world:
+        world.add_object(_spawner(obj))
+        res = world.execute(grasp)
+    assert res.executed and not res.lift_success and res.pull_motion_held < 0.03, res.to_json()
