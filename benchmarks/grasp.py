@@ -243,7 +243,8 @@ def markdown(r: dict) -> str:
     for s, v in lat.items():
         lines.append(f"| {s} | {v['p50']:.3f} | {v['p95']:.3f} |")
     lines += ["", f"Total run {r['total_s']:.0f} s (setup {r['setup_s']:.0f} s). Drawers and doors are scored by a "
-              "real close-and-pull (the handle must move >= 3 cm with both fingers on it), reported as lift success."]
+              "real close-and-pull (the handle must move >= 3 cm while both fingers hold it; they face the "
+              "robot and are seen by a camera beside its base), reported as lift success."]
     return "\n".join(lines) + "\n"
 
 
