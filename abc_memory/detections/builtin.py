@@ -125,6 +125,41 @@ class BuiltinDetectorConfig:
     grasp_lead_frames: int = 6
     #: with a moved object, per-frame sleeve/side analysis runs on every n-th frame and is voted
     side_vote_stride: int = 5
+    # --- contact onset from the hand coming to rest (table-registered hand masks)
+    #: contact starts when the hand stops moving after its reach: the first frame after the reach where
+    #: the hand mask, registered onto the previous frame, changes by less than ``rest_change`` (XOR over
+    #: union); None: onset from the object's motion only (``grasp_lead_frames``)
+    use_hand_rest: bool = True
+    rest_change: float = 0.08
+    #: ... or less than this share of the reach's change, if that is more (fast clips: the hand's
+    #: motion per frame scales with the frame rate)
+    rest_frac: float = 0.15
+    #: the reach is the frame of largest hand-mask change (mean over ``reach_window`` frames) among
+    #: frames whose hands do not touch the frame border (a hand entering the view changes a lot too)
+    reach_window: int = 3
+    #: a reach weaker than this (XOR over union) is no reach: fall back to the object's motion onset
+    min_reach_change: float = 0.2
+    # --- the object at rest (with a rest onset): seen in a reference frame before the hand reaches it
+    #: the reference frame is the latest one before the onset whose hand lies farther than this (px,
+    #: work resolution) from the hand at the onset
+    reference_clear_px: int = 15
+    #: the object's footprint is what differs (``change_threshold``) between the reference frame and the
+    #: median of the clip's last ``end_frames`` frames (the object has been moved), within
+    #: ``search_px`` of the hand at the onset
+    end_frames: int = 5
+    search_px: int = 40
+    #: the object is the part of that (after the colour test) connected to pixels within ``touch_px`` of
+    #: the hand at the onset
+    touch_px: int = 12
+    #: colour refinement: pixels of the footprint grown by ``object_grow_px`` (and under the hand at the
+    #: onset) whose colour (``colour_bins`` per channel) is ``colour_ratio`` times denser there than in a
+    #: ring ``ring_px`` wide around it (the table next to the object) are the object
+    object_grow_px: int = 6
+    ring_px: int = 12
+    colour_bins: int = 8
+    colour_ratio: float = 1.5
+    #: after the onset, a hand stays in contact while its box overlaps the object box grown by this share
+    contact_box_grow: float = 0.2
 
 
 def _disk(px: int):
@@ -514,6 +549,110 @@ class BuiltinDetector:
                 return next(j for j in range(k, k + win) if fracs[j] > cfg.motion_onset_frac)
         return None
 
+    def _registered_hands(self, hands, homs, w, h) -> list[np.ndarray]:
+        import cv2
+
+        out = []
+        for k in range(len(hands)):
+            m = np.zeros((h, w), np.uint8)
+            for hd in hands[k]:
+                m |= hd.mask.astype(np.uint8)
+            out.append(cv2.warpPerspective(m, homs[k], (w, h), flags=cv2.INTER_NEAREST) > 0)
+        return out
+
+    def _rest_onset(self, hands: list[list[_Hand]], masks: list[np.ndarray], w: int, h: int) -> int | None:
+        """First frame after the hand's reach where it comes to rest (see ``rest_change``), or None.
+        ``masks``: each frame's hand mask registered onto frame 0."""
+        cfg = self.config
+        n = len(hands)
+        b = cfg.border_margin_px
+        border = []
+        for k in range(n):
+            border.append(
+                not hands[k]
+                or any(x1 <= b or y1 <= b or x2 >= w - b or y2 >= h - b for x1, y1, x2, y2 in (hd.box for hd in hands[k]))
+            )
+        change = np.ones(n)
+        for k in range(1, n):
+            union = int((masks[k] | masks[k - 1]).sum())
+            if union:
+                change[k] = float((masks[k] ^ masks[k - 1]).sum()) / union
+        win = max(1, int(cfg.reach_window))
+        mean = np.convolve(change, np.ones(win) / win, mode="same")
+        cands = [k for k in range(1, n) if not border[k] and not border[k - 1]]
+        if not cands:
+            return None
+        reach = max(cands, key=lambda k: mean[k])
+        if mean[reach] < cfg.min_reach_change:
+            return None
+        level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
+        return next((k for k in range(reach, n) if change[k] < level and not border[k]), None)
+
+    def _rest_object(self, smalls, skins, homs, hmasks, onset: int) -> np.ndarray | None:
+        """The held object at rest, in frame-0 coordinates (see ``reference_clear_px``), or None."""
+        import cv2
+
+        cfg = self.config
+        n = len(smalls)
+        h, w = smalls[0].shape[:2]
+        at_onset = hmasks[onset].astype(np.uint8)
+        if not at_onset.any():
+            return None
+        near = cv2.dilate(at_onset, _disk(2 * cfg.reference_clear_px + 1)).astype(bool)
+        ref_k = max((k for k in range(onset) if not (hmasks[k] & near).any()), default=None)
+        ends = list(range(max(onset + 1, n - cfg.end_frames), n))
+        if ref_k is None or len(ends) < 2:
+            return None
+        ones = np.full((h, w), 255, np.uint8)
+
+        def warp(img, k, flags=cv2.INTER_LINEAR):
+            return cv2.warpPerspective(img, homs[k], (w, h), flags=flags)
+
+        ref = warp(smalls[ref_k], ref_k)
+        valid = warp(ones, ref_k, cv2.INTER_NEAREST) > 0
+        end = np.median(np.stack([warp(smalls[k], k) for k in ends]), axis=0).astype(np.uint8)
+        skin_end = np.zeros((h, w), bool)
+        for k in ends:
+            valid &= warp(ones, k, cv2.INTER_NEAREST) > 0
+            skin_end |= warp(skins[k].astype(np.uint8), k, cv2.INTER_NEAREST) > 0
+        valid = cv2.erode(valid.astype(np.uint8), _disk(5)).astype(bool)
+        skin_any = cv2.dilate(
+            (skin_end | (warp(skins[ref_k].astype(np.uint8), ref_k, cv2.INTER_NEAREST) > 0)).astype(np.uint8), _disk(5)
+        ).astype(bool)
+        change = np.abs(end.astype(np.int16) - ref.astype(np.int16)).max(axis=2) > cfg.change_threshold
+        m = (change & valid & ~skin_any).astype(np.uint8)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.change_open_px))
+        search = cv2.dilate(at_onset, _disk(2 * cfg.search_px + 1)).astype(bool)
+        # what changed next to the hand: the object's old and new places, and the arm; the colour test
+        # below keeps the pixels that look like the object in the reference frame
+        cand = (m > 0) & search
+        if cand.sum() < cfg.min_moved_area_frac * h * w:
+            return None
+        region = cv2.dilate((cand | hmasks[onset]).astype(np.uint8), _disk(2 * cfg.object_grow_px + 1)).astype(bool)
+        region &= valid
+        ring = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.ring_px + 1)).astype(bool) & ~region & valid
+        ref_skin = cv2.dilate(skins[ref_k].astype(np.uint8), _disk(3))
+        ring &= ~(warp(ref_skin, ref_k, cv2.INTER_NEAREST) > 0)
+        if region.sum() < 10 or ring.sum() < 10:
+            return None
+        q = (ref.astype(np.int32) * cfg.colour_bins) // 256
+        code = (q[..., 0] * cfg.colour_bins + q[..., 1]) * cfg.colour_bins + q[..., 2]
+        nb = cfg.colour_bins**3
+        d_in = np.bincount(code[region], minlength=nb) / region.sum()
+        d_ring = np.bincount(code[ring], minlength=nb) / ring.sum()
+        obj_bins = d_in > cfg.colour_ratio * d_ring
+        obj = region & obj_bins[code]
+        obj = cv2.morphologyEx(obj.astype(np.uint8), cv2.MORPH_OPEN, _disk(3))
+        obj = cv2.morphologyEx(obj, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
+        n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(obj, connectivity=8)
+        touch = cv2.dilate(at_onset, _disk(2 * cfg.touch_px + 1)).astype(bool)
+        keep = np.zeros((h, w), bool)
+        for k in range(1, n_cc):
+            comp = labels == k
+            if stats[k, cv2.CC_STAT_AREA] >= cfg.min_moved_area_frac * h * w and (comp & touch & cand).any():
+                keep |= comp
+        return keep if keep.any() else None
+
     def detect(self, frames: Iterable) -> dict[int, FrameDetections]:
         """Detections for every frame: ``frames`` is a frame source, ``(index, t, bgr)`` tuples, or BGR arrays."""
         import cv2
@@ -540,6 +679,10 @@ class BuiltinDetector:
         same_size = len({s.shape for s in smalls}) == 1
         if cfg.use_motion and same_size and len(smalls) >= 8:
             homs = self._register(smalls, skins)
+            if cfg.use_hand_rest:
+                out = self._detect_rest(indices, shapes, scales, smalls, skins, hands, homs)
+                if out is not None:
+                    return out
             moved = self._moved_object(smalls, skins, homs)
         raw: dict[int, FrameDetections] = {}
         if moved is None:
@@ -584,6 +727,66 @@ class BuiltinDetector:
                 det = replace(det, hands=(replace(det.hands[0], side=clip_side),))
             raw[index] = det
         return self._smooth(raw)
+
+    def _clip_side(self, indices, shapes, scales, smalls, skins, hands) -> str | None:
+        h, w = smalls[0].shape[:2]
+        votes: list[str] = []
+        for k in range(0, len(smalls), max(1, self.config.side_vote_stride)):
+            if len(hands[k]) == 1:
+                _, sleeves = self._frame_objects(smalls[k], skins[k], hands[k])
+                votes.append(
+                    self._assemble(indices[k], shapes[k], scales[k], hands[k], [], sleeves, w, h).hands[0].side
+                )
+        return max(("left", "right"), key=votes.count) if votes else None
+
+    def _detect_rest(self, indices, shapes, scales, smalls, skins, hands, homs):
+        """Clip path with a rest onset and the object at rest found; None when either is missing."""
+        import cv2
+
+        cfg = self.config
+        h, w = smalls[0].shape[:2]
+        filled, last = [], np.eye(3)
+        for H in homs:
+            last = H if H is not None else last
+            filled.append(last)
+        hmasks = self._registered_hands(hands, filled, w, h)
+        onset = self._rest_onset(hands, hmasks, w, h)
+        if onset is None:
+            return None
+        obj0 = self._rest_object(smalls, skins, filled, hmasks, onset)
+        if obj0 is None:
+            return None
+        clip_side = self._clip_side(indices, shapes, scales, smalls, skins, hands)
+        out: dict[int, FrameDetections] = {}
+        for k, index in enumerate(indices):
+            mask = cv2.warpPerspective(
+                obj0.astype(np.uint8), np.linalg.inv(filled[k]), (w, h), flags=cv2.INTER_NEAREST
+            ).astype(bool)
+            det = self._assemble(index, shapes[k], scales[k], hands[k], [], [], w, h)
+            if not mask.any():
+                out[index] = det
+                continue
+            o = _Object(mask=mask, box=_box_of(mask), area=int(mask.sum()), score=0.9)
+            inv = 1.0 / scales[k]
+            H_full, W_full = shapes[k][:2]
+            ob = (o.box[0] * inv, o.box[1] * inv, min(o.box[2] * inv, W_full), min(o.box[3] * inv, H_full))
+            odet = ObjectDetection(box=ob, score=o.score)
+            gx, gy = cfg.contact_box_grow * (ob[2] - ob[0]), cfg.contact_box_grow * (ob[3] - ob[1])
+            hands_out = []
+            for hd in det.hands:
+                hb = hd.box
+                touching = k >= onset and min(hb[2], ob[2] + gx) > max(hb[0], ob[0] - gx) and min(
+                    hb[3], ob[3] + gy
+                ) > max(hb[1], ob[1] - gy)
+                side = clip_side if (clip_side is not None and len(det.hands) == 1) else hd.side
+                if touching:
+                    state = cfg.contact_type or self._contact_type(o, w, h)
+                    off = (odet.centre[0] - hd.centre[0], odet.centre[1] - hd.centre[1])
+                    hands_out.append(replace(hd, side=side, state=state, offset=off))
+                else:
+                    hands_out.append(replace(hd, side=side, state="no_contact", offset=(0.0, 0.0)))
+            out[index] = replace(det, hands=tuple(hands_out), objects=(odet,))
+        return out
 
     def _contact_type(self, obj: _Object, w: int, h: int) -> str:
         m = self.config.border_margin_px
