@@ -384,7 +384,7 @@ class BuiltinDetector:
                 offset = (o.centre[0] - hc[0], o.centre[1] - hc[1])
             out_hands.append(
                 HandDetection(
-                    box=hbox, score=float(np.clip(hd.fill, 0, 1)), side=side, state=state, offset=offset
+                    box=hbox, score=float(np.clip(0.5 + 0.5 * hd.fill, 0, 1)), side=side, state=state, offset=offset
                 )
             )
         if len(out_hands) == 2 and out_hands[0].side == out_hands[1].side:
@@ -631,8 +631,9 @@ class BuiltinDetector:
         region = cv2.dilate((cand | hmasks[onset]).astype(np.uint8), _disk(2 * cfg.object_grow_px + 1)).astype(bool)
         region &= valid
         ring = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.ring_px + 1)).astype(bool) & ~region & valid
-        ref_skin = cv2.dilate(skins[ref_k].astype(np.uint8), _disk(3))
-        ring &= ~(warp(ref_skin, ref_k, cv2.INTER_NEAREST) > 0)
+        ref_skin = warp(cv2.dilate(skins[ref_k].astype(np.uint8), _disk(7)), ref_k, cv2.INTER_NEAREST) > 0
+        ring &= ~ref_skin
+        region &= ~ref_skin  # the hand elsewhere in the reference frame is no object
         if region.sum() < 10 or ring.sum() < 10:
             return None
         q = (ref.astype(np.int32) * cfg.colour_bins) // 256
