@@ -8,7 +8,9 @@ For every clip (``abc_memory.synth.clips``; its ``detections.jsonl`` is ground t
 * ``object_iou``: IoU of the matched object box with the true one where both say "contact";
 * ``s_per_frame``: detection time per frame.
 
-Baseline: the same detector with ``use_motion=False`` (texture saliency per frame only).
+Baselines in the same run: ``before_hand_rest`` (``use_hand_rest=False``: the detector before the
+hand-rest onset and reference-frame object, i.e. object-motion onset and moved-object hull) and
+``baseline_per_frame`` (``use_motion=False``: texture saliency per frame only).
 Writes ``benchmarks/results/detector.json`` and ``.md``. Run:
 ``python benchmarks/detector.py [--clips DIR] [--per-category 1] [--seed 0]``.
 """
@@ -26,7 +28,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan"]
+CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan",
+              "wine_glass", "spatula"]
 
 
 def iou(a, b) -> float:
@@ -92,6 +95,7 @@ def main(argv: list[str] | None = None) -> int:
     clip_dirs = sorted(p.parent for p in root.rglob("gt.json"))
     variants = {
         "builtin": BuiltinDetectorConfig(),
+        "before_hand_rest": BuiltinDetectorConfig(use_hand_rest=False),
         "baseline_per_frame": BuiltinDetectorConfig(use_motion=False),
     }
     rows = []

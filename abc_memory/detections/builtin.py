@@ -33,12 +33,42 @@ What it does, per frame, at a working width of ``work_width`` pixels:
 * **Temporal clean-up**: a hand's contact state is the majority over a window of
   ``smoothing_window`` frames, which removes one-frame flicker at contact onset.
 
+Clip level (``detect``; tried first, the per-frame and moved-object paths below are its fallback):
+
+* **Registration**: every frame onto frame 0 by an ORB + RANSAC homography of the table plane (skin
+  masked out), so hand masks and images of different frames can be compared.
+* **Contact onset = the hand comes to rest** (``use_hand_rest``): a grasping hand reaches fast, slows
+  down while the fingers close, and holds still before it lifts. The *reach* is the frame of largest
+  change of the registered hand mask (XOR over union, mean over ``reach_window``) among frames whose
+  hands are clear of the frame border (a hand entering the view changes a lot too); the onset is the
+  first frame after it whose change is below ``max(rest_change, rest_frac * reach)``.
+* **The held object at rest**: a *reference frame* before the onset whose hand is at least
+  ``reference_clear_px`` from the hand at the onset (the object is in view, unoccluded), against the
+  median of the clip's last ``end_frames`` frames (the object has been moved). Pixels that differ there,
+  within ``search_px`` of the hand at the onset and not skin, are the object's old and new places and the
+  arm; a local colour test keeps those (grown by ``object_grow_px``, plus what the hand covers at the
+  onset) whose colour is ``colour_ratio`` times denser there than in a ring ``ring_px`` wide around them
+  (the table next to the object), connected to pixels within ``touch_px`` of the hand. The mask is found
+  once, in frame-0 coordinates, and warped into every frame: the box is tight (it excludes the hand,
+  which is absent from the reference frame) and whole (the hand's occlusion at the onset does not cut it).
+* **Contact** from the onset on, while the hand box overlaps the object box grown by
+  ``contact_box_grow``; the hand's side is voted over the clip (sleeve direction, then position).
+
 Limits (documented, not hidden): skin-coloured objects (wood, cardboard, bread)
 count as hands or are lost; objects with strong texture (printed packaging) are
 missed, and smooth table regions (a plain tablecloth) are taken for objects; two
 hands that overlap merge into one; a sleeve in a skin colour is taken for the
 arm's skin (its box grows towards the border). Scores are heuristic confidences
-(skin fill ratio, object smoothness), not probabilities. Ids: ``builtin-skin-fg-v1``.
+(hands: 0.5 + half the skin fill ratio of the box, so every skin hand above the area floor passes the
+usual 0.5 threshold; objects: smoothness / fixed 0.9 on the clip path), not probabilities.
+Clip path limits: it reports one object, the one the hand takes (other objects on the table are not
+reported); one grasp per clip (the first rest after the largest reach); the onset rule assumes the hand
+holds still when it touches (a hand that grabs in passing, or a hand that pauses in mid-air after its
+reach, gives a wrong onset: on the synthetic clips the onset is typically 1-4 frames early); the object
+must have been moved by the clip's end (else the fallback paths run); its colours must differ from the
+table next to it (an object in the table's own colours is cut short, table shapes of a rare colour that
+touch it are taken with it); the mask is warped by the table-plane homography, so after the onset the
+box does not follow the object as the hand carries it. Ids: ``builtin-skin-fg-v1``.
 """
 
 from __future__ import annotations
@@ -154,7 +184,7 @@ class BuiltinDetectorConfig:
     #: colour refinement: pixels of the footprint grown by ``object_grow_px`` (and under the hand at the
     #: onset) whose colour (``colour_bins`` per channel) is ``colour_ratio`` times denser there than in a
     #: ring ``ring_px`` wide around it (the table next to the object) are the object
-    object_grow_px: int = 6
+    object_grow_px: int = 3
     ring_px: int = 12
     colour_bins: int = 8
     colour_ratio: float = 1.5

@@ -134,3 +134,51 @@ def test_on_synthetic_clip(tmp_path):
         for f in gt
     )
     assert agree / len(gt) > 0.7
+
+
+def _disc_masks(centres, w=120, h=90, r=10):
+    import cv2
+
+    out = []
+    for c in centres:
+        m = np.zeros((h, w), np.uint8)
+        if c is not None:
+            cv2.circle(m, c, r, 1, -1)
+        out.append(m.astype(bool))
+    return out
+
+
+def _hands_of(masks):
+    from abc_memory.detections.builtin import _box_of, _Hand
+
+    return [[_Hand(mask=m, box=_box_of(m), area=int(m.sum()), fill=0.8)] if m.any() else [] for m in masks]
+
+
+def test_rest_onset_is_where_the_hand_stops_after_its_reach():
+    # hover, reach fast (6 px / frame), slow down, stop at frame 12, then stay
+    xs = [30, 30, 30, 36, 42, 48, 54, 60, 64, 67, 69, 70, 71, 71, 71, 71, 71]
+    masks = _disc_masks([(x, 45) for x in xs])
+    det = BuiltinDetector()
+    onset = det._rest_onset(_hands_of(masks), masks, 120, 90)
+    assert onset is not None and 11 <= onset <= 13
+    # a hand that never reaches (hardly moves) gives no rest onset: the motion rules decide
+    still = _disc_masks([(40 + (k % 2), 45) for k in range(12)])
+    assert det._rest_onset(_hands_of(still), still, 120, 90) is None
+    # a hand touching the border (entering the view) is no reach
+    entering = _disc_masks([(60, 95 - 6 * k) for k in range(4)] + [(60, 71)] * 6, h=90)
+    assert det._rest_onset(_hands_of(entering), entering, 120, 90) is None
+
+
+def test_rest_onset_off_uses_motion_rules():
+    frames, _ = clip(n=24, move=True)
+    a = BuiltinDetector(BuiltinDetectorConfig(use_hand_rest=False)).detect(frames)
+    assert any(h.in_object_contact for d in a.values() for h in d.hands)
+
+
+def test_hand_scores_pass_the_default_event_threshold():
+    from abc_memory.contact.config import EventConfig
+
+    frames, _ = clip(n=12)
+    dets = BuiltinDetector().detect(frames)
+    scores = [h.score for d in dets.values() for h in d.hands]
+    assert scores and min(scores) >= EventConfig().min_hand_score and max(scores) <= 1.0
