@@ -299,8 +299,11 @@ def render_md(r: dict) -> str:
               "- `cup`: a side grip seen from above puts the fingers over the cup's opening in the image, and the "
               "ground truth excludes the opening; the mean of the skin pixels lands there (a 2-D limit of the "
               "paper's method).",
-              "- `builtin` figures measure the built-in detector (late contact onset, loose object boxes), not "
-              "the extraction: with the same clips and ground-truth boxes the extraction scores the rows above.",
+              "- `builtin` figures measure the built-in detector, not the extraction: with the same clips and "
+              "ground-truth boxes the extraction scores the rows above. Its contact onset (the hand coming to "
+              "rest) is typically 1-4 frames early, and the extraction is sensitive to that: with ground-truth "
+              "boxes, moving the onset by one frame costs 0.06-0.11 of hit rate on these clips; see "
+              "`detector.md` for box IoU and onset error.",
               "- Throughput: `ratio` = build time / plain decode time of the same clip, same run; both include "
               "opening the container; the build adds hashing, detections, features on the chain frames only, "
               "the crop PNG and the embedding.",
