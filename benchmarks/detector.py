@@ -64,7 +64,19 @@ def score_clip(gt: dict, det: dict) -> dict:
             go = match_hands_to_objects(g)[0][1]
             po = next((o for h, o in match_hands_to_objects(p) if h is ph), None)
             obj_iou.append(iou(go.box, po.box) if go and po else 0.0)
+    # before the contact: the object the hand will touch (the one matched at the true onset, followed
+    # back through the ground-truth boxes by IoU) against the best detected box; F_c is sought there
+    rest_iou = []
+    if onset_gt is not None:
+        target = next((o for _, o in match_hands_to_objects(gt[onset_gt]) if o is not None), None)
+        for f in sorted((f for f in gt if f < onset_gt), reverse=True) if target is not None else ():
+            if not gt[f].objects:
+                continue
+            target = max(gt[f].objects, key=lambda o, t=target: iou(o.box, t.box))
+            p = det.get(f)
+            rest_iou.append(max((iou(target.box, o.box) for o in p.objects), default=0.0) if p else 0.0)
     return {
+        "object_iou_rest": float(np.mean(rest_iou)) if rest_iou else 0.0,
         "hand_iou": float(np.mean(hand_iou)) if hand_iou else 0.0,
         "side_acc": side_ok / max(n_hands, 1),
         "state_acc": state_ok / max(len(gt), 1),
@@ -126,7 +138,11 @@ def main(argv: list[str] | None = None) -> int:
             "side_acc": round(float(np.mean([r["side_acc"] for r in rs])), 4),
             "state_acc": round(float(np.mean([r["state_acc"] for r in rs])), 4),
             "object_iou": round(float(np.mean([r["object_iou"] for r in rs])), 4),
+            "object_iou_rest": round(float(np.mean([r["object_iou_rest"] for r in rs])), 4),
             "onset_within_8": round(sum(e is not None and abs(e) <= 8 for e in errs) / max(len(errs), 1), 4),
+            "onset_within_2": round(sum(e is not None and abs(e) <= 2 for e in errs) / max(len(errs), 1), 4),
+            "onset_median_err": float(np.median([e for e in errs if e is not None])) if any(
+                e is not None for e in errs) else None,
             "onset_missing": sum(e is None for e in errs),
             "s_per_frame": round(float(np.median([r["s_per_frame"] for r in rs])), 4),
         }
@@ -137,21 +153,24 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"{len(clip_dirs)} clips from `{root}`; ground truth = each clip's `detections.jsonl`.",
         "",
-        "| variant | hand IoU | side acc | contact-state acc | onset within 8 frames | no onset | object IoU | s/frame |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| variant | hand IoU | side acc | contact-state acc | onset within 8 frames | onset within 2 frames "
+        "| median onset error | no onset | object IoU in contact | object IoU before contact | s/frame |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, s in summary.items():
         lines.append(
             f"| {name} | {s['hand_iou']:.3f} | {s['side_acc']:.3f} | {s['state_acc']:.3f} | {s['onset_within_8']:.2f} "
-            f"| {s['onset_missing']} | {s['object_iou']:.3f} | {s['s_per_frame']:.4f} |"
+            f"| {s['onset_within_2']:.2f} | {s['onset_median_err']} | {s['onset_missing']} | {s['object_iou']:.3f} "
+            f"| {s['object_iou_rest']:.3f} | {s['s_per_frame']:.4f} |"
         )
     lines += [
         "",
-        "| clip | variant | onset error | state acc | object IoU |",
-        "| --- | --- | --- | --- | --- |",
+        "| clip | variant | onset error | side acc | state acc | object IoU in contact | object IoU before contact |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     lines += [
-        f"| {r['clip']} | {r['variant']} | {r['onset_err']} | {r['state_acc']:.2f} | {r['object_iou']:.2f} |"
+        f"| {r['clip']} | {r['variant']} | {r['onset_err']} | {r['side_acc']:.2f} | {r['state_acc']:.2f} "
+        f"| {r['object_iou']:.2f} | {r['object_iou_rest']:.2f} |"
         for r in rows
     ]
     (args.out / "detector.md").write_text("\n".join(lines) + "\n")

@@ -52,7 +52,8 @@ Clip level (``detect``; tried first, the per-frame and moved-object paths below 
   once, in frame-0 coordinates, and warped into every frame: the box is tight (it excludes the hand,
   which is absent from the reference frame) and whole (the hand's occlusion at the onset does not cut it).
 * **Contact** from the onset on, while the hand box overlaps the object box grown by
-  ``contact_box_grow``; the hand's side is voted over the clip (sleeve direction, then position).
+  ``contact_box_grow``. The hand's side: the half of the view the hand is in before its reach (median
+  over frames with one hand; ``min_side_frames``), else the per-frame sleeve/position vote.
 
 Limits (documented, not hidden): skin-coloured objects (wood, cardboard, bread)
 count as hands or are lost; objects with strong texture (printed packaging) are
@@ -188,6 +189,9 @@ class BuiltinDetectorConfig:
     ring_px: int = 12
     colour_bins: int = 8
     colour_ratio: float = 1.5
+    #: the hand's side is where it is (left / right half of the view) in the frames before its reach,
+    #: when there are at least this many with one hand
+    min_side_frames: int = 3
     #: after the onset, a hand stays in contact while its box overlaps the object box grown by this share
     contact_box_grow: float = 0.2
 
@@ -593,6 +597,10 @@ class BuiltinDetector:
     def _rest_onset(self, hands: list[list[_Hand]], masks: list[np.ndarray], w: int, h: int) -> int | None:
         """First frame after the hand's reach where it comes to rest (see ``rest_change``), or None.
         ``masks``: each frame's hand mask registered onto frame 0."""
+        return self._reach_and_rest(hands, masks, w, h)[1]
+
+    def _reach_and_rest(self, hands, masks, w: int, h: int) -> tuple[int | None, int | None]:
+        """``(reach frame, rest onset)``; see :meth:`_rest_onset`."""
         cfg = self.config
         n = len(hands)
         b = cfg.border_margin_px
@@ -611,12 +619,12 @@ class BuiltinDetector:
         mean = np.convolve(change, np.ones(win) / win, mode="same")
         cands = [k for k in range(1, n) if not border[k] and not border[k - 1]]
         if not cands:
-            return None
+            return None, None
         reach = max(cands, key=lambda k: mean[k])
         if mean[reach] < cfg.min_reach_change:
-            return None
+            return None, None
         level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
-        return next((k for k in range(reach, n) if change[k] < level and not border[k]), None)
+        return reach, next((k for k in range(reach, n) if change[k] < level and not border[k]), None)
 
     def _rest_object(self, smalls, skins, homs, hmasks, onset: int) -> np.ndarray | None:
         """The held object at rest, in frame-0 coordinates (see ``reference_clear_px``), or None."""
@@ -781,13 +789,19 @@ class BuiltinDetector:
             last = H if H is not None else last
             filled.append(last)
         hmasks = self._registered_hands(hands, filled, w, h)
-        onset = self._rest_onset(hands, hmasks, w, h)
+        reach, onset = self._reach_and_rest(hands, hmasks, w, h)
         if onset is None:
             return None
         obj0 = self._rest_object(smalls, skins, filled, hmasks, onset)
         if obj0 is None:
             return None
-        clip_side = self._clip_side(indices, shapes, scales, smalls, skins, hands)
+        # the side: where the single hand waits before its reach (a right hand enters and waits on the
+        # right of an egocentric view); without such frames, the per-frame sleeve/position vote
+        before = [(hs[0].box[0] + hs[0].box[2]) / 2 for hs in hands[:reach] if len(hs) == 1]
+        if len(before) >= cfg.min_side_frames:
+            clip_side = "right" if float(np.median(before)) >= w / 2 else "left"
+        else:
+            clip_side = self._clip_side(indices, shapes, scales, smalls, skins, hands)
         out: dict[int, FrameDetections] = {}
         for k, index in enumerate(indices):
             mask = cv2.warpPerspective(
