@@ -179,6 +179,27 @@ class BuiltinDetectorConfig:
     #: ``search_px`` of the hand at the onset
     end_frames: int = 5
     search_px: int = 40
+    #: end frames are brought to the reference frame's exposure (per-channel median gain over the table)
+    match_exposure: bool = True
+    #: both images are blurred (Gaussian, this size in px) before the change test: registration is
+    #: good to a pixel or two, the table's fine print is not
+    change_blur_px: int = 3
+    #: the colour test runs over the convex hull of the change and the hand at the onset (a uniform
+    #: object changes along its edges only); False: over those pixels grown by ``object_grow_px``
+    use_hull: bool = True
+    #: the object's colour histogram comes from the changed pixels in the hull (False: the whole hull)
+    model_from_change: bool = True
+    #: ... plus the colours under the hand at the onset (the held part, hidden at the end)
+    held_part_colours: bool = True
+    #: holes in the object mask are filled
+    fill_holes: bool = True
+    #: the mask is eroded by this many px (work resolution) at the end: its rim is colour blends
+    edge_erode_px: int = 0
+    #: changed regions that reach the frame border (the arm at the end) are left out, unless nothing
+    #: else changed near the hand
+    drop_arm: bool = True
+    #: changed pieces within this distance (px) of the arm are the arm too
+    arm_grow_px: int = 6
     #: the object is the part of that (after the colour test) connected to pixels within ``touch_px`` of
     #: the hand at the onset
     touch_px: int = 12
@@ -626,8 +647,10 @@ class BuiltinDetector:
         level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
         return reach, next((k for k in range(reach, n) if change[k] < level and not border[k]), None)
 
-    def _rest_object(self, smalls, skins, homs, hmasks, onset: int) -> np.ndarray | None:
-        """The held object at rest, in frame-0 coordinates (see ``reference_clear_px``), or None."""
+    def _rest_object(self, smalls, skins, homs, hmasks, onset: int, debug: dict | None = None) -> np.ndarray | None:
+        """The held object at rest, in frame-0 coordinates (see ``reference_clear_px``), or None.
+        ``debug``: a dict that receives the intermediate images and masks (for inspection)."""
+        debug = {} if debug is None else debug
         import cv2
 
         cfg = self.config
@@ -639,6 +662,7 @@ class BuiltinDetector:
         near = cv2.dilate(at_onset, _disk(2 * cfg.reference_clear_px + 1)).astype(bool)
         ref_k = max((k for k in range(onset) if not (hmasks[k] & near).any()), default=None)
         ends = list(range(max(onset + 1, n - cfg.end_frames), n))
+        debug["ref_k"] = ref_k
         if ref_k is None or len(ends) < 2:
             return None
         ones = np.full((h, w), 255, np.uint8)
@@ -648,7 +672,6 @@ class BuiltinDetector:
 
         ref = warp(smalls[ref_k], ref_k)
         valid = warp(ones, ref_k, cv2.INTER_NEAREST) > 0
-        end = np.median(np.stack([warp(smalls[k], k) for k in ends]), axis=0).astype(np.uint8)
         skin_end = np.zeros((h, w), bool)
         for k in ends:
             valid &= warp(ones, k, cv2.INTER_NEAREST) > 0
@@ -657,17 +680,60 @@ class BuiltinDetector:
         skin_any = cv2.dilate(
             (skin_end | (warp(skins[ref_k].astype(np.uint8), ref_k, cv2.INTER_NEAREST) > 0)).astype(np.uint8), _disk(5)
         ).astype(bool)
-        change = np.abs(end.astype(np.int16) - ref.astype(np.int16)).max(axis=2) > cfg.change_threshold
+        ref_f = ref.astype(np.float32)
+        stat = valid & ~skin_any & (ref_f.min(axis=2) > 8)
+        imgs = []
+        for k in ends:
+            img = warp(smalls[k], k).astype(np.float32)
+            if cfg.match_exposure and stat.sum() > 100:
+                # exposure changes over a clip (auto exposure, lighting): one gain per channel, the
+                # median ratio over the table, brings the frame to the reference's exposure
+                gain = np.median(img[stat] / ref_f[stat], axis=0)
+                img = img / np.maximum(gain, 1e-3)
+            imgs.append(img)
+        end = np.clip(np.median(np.stack(imgs), axis=0), 0, 255).astype(np.uint8)
+        k_blur = max(1, int(cfg.change_blur_px)) | 1
+        a_img = cv2.GaussianBlur(ref, (k_blur, k_blur), 0).astype(np.int16)
+        e_img = cv2.GaussianBlur(end, (k_blur, k_blur), 0).astype(np.int16)
+        change = np.abs(e_img - a_img).max(axis=2) > cfg.change_threshold
         m = (change & valid & ~skin_any).astype(np.uint8)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.change_open_px))
         search = cv2.dilate(at_onset, _disk(2 * cfg.search_px + 1)).astype(bool)
         # what changed next to the hand: the object's old and new places, and the arm; the colour test
         # below keeps the pixels that look like the object in the reference frame
         cand = (m > 0) & search
+        if cfg.drop_arm:
+            # the arm at the end (a changed region that leaves the frame) is no object; it covers the
+            # table next to the object, whose shapes would pass the colour test below
+            n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+            b = cfg.border_margin_px + 1
+            edge = np.zeros((h, w), bool)
+            edge[:b, :] = edge[-b:, :] = True
+            edge[:, :b] = edge[:, -b:] = True
+            edge |= cv2.dilate((~valid).astype(np.uint8), _disk(3)).astype(bool)
+            arm_ids = np.unique(labels[edge & (m > 0)])
+            arm = np.isin(labels, arm_ids[arm_ids > 0])
+            # bits of the arm cut off by the skin gap at the wrist go with it
+            near_arm = cv2.dilate(arm.astype(np.uint8), _disk(2 * cfg.arm_grow_px + 1)).astype(bool)
+            n_c, lab_c = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
+            arm_c = np.unique(lab_c[near_arm & cand])
+            drop = np.isin(lab_c, arm_c[arm_c > 0]) | arm
+            if (cand & ~drop).sum() >= cfg.min_moved_area_frac * h * w:
+                cand &= ~drop
+        debug.update(ref=ref, end=end, change=m > 0, cand=cand)
         if cand.sum() < cfg.min_moved_area_frac * h * w:
             return None
-        region = cv2.dilate((cand | hmasks[onset]).astype(np.uint8), _disk(2 * cfg.object_grow_px + 1)).astype(bool)
-        region &= valid
+        seeds = cand | hmasks[onset]
+        if cfg.use_hull:
+            # the change outlines the object (a uniform object changes only along its edges): its convex
+            # hull, with what the hand covers at the onset, holds the object and some table
+            pts = np.argwhere(seeds)[:, ::-1].astype(np.int32)
+            canvas = np.zeros((h, w), np.uint8)
+            cv2.fillConvexPoly(canvas, cv2.convexHull(pts), 1)
+            region = canvas.astype(bool)
+        else:
+            region = seeds
+        region = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.object_grow_px + 1)).astype(bool) & valid
         ring = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.ring_px + 1)).astype(bool) & ~region & valid
         ref_skin = warp(cv2.dilate(skins[ref_k].astype(np.uint8), _disk(7)), ref_k, cv2.INTER_NEAREST) > 0
         ring &= ~ref_skin
@@ -677,10 +743,30 @@ class BuiltinDetector:
         q = (ref.astype(np.int32) * cfg.colour_bins) // 256
         code = (q[..., 0] * cfg.colour_bins + q[..., 1]) * cfg.colour_bins + q[..., 2]
         nb = cfg.colour_bins**3
-        d_in = np.bincount(code[region], minlength=nb) / region.sum()
+        # the object's colours: those of the changed pixels (not of the whole hull, which holds table
+        # shapes too), when there are enough of them
+        model = region & cand if cfg.model_from_change and (region & cand).sum() >= 30 else region
+        d_in = np.bincount(code[model], minlength=nb) / model.sum()
+        if cfg.model_from_change and model is not region:
+            # a colour of the object is seen in the changed pixels both before (its old place) and at
+            # the end (its new place); a table shape it uncovers or covers is seen in one of them only
+            qe = (end.astype(np.int32) * cfg.colour_bins) // 256
+            code_e = (qe[..., 0] * cfg.colour_bins + qe[..., 1]) * cfg.colour_bins + qe[..., 2]
+            d_end = np.bincount(code_e[model], minlength=nb) / model.sum()
+            d_in = np.minimum(d_in, d_end)
+        held_obj = np.zeros((h, w), bool)
+        if cfg.held_part_colours and model is not region:
+            # the part the hand holds is under the hand at the end, so the rule above misses its colours:
+            # under the hand at the onset, pixels of colours rare in the ring are object too
+            held = hmasks[onset] & region
+            if held.sum() >= 30:
+                d_held = np.bincount(code[held], minlength=nb) / held.sum()
+                d_ring0 = np.bincount(code[ring], minlength=nb) / ring.sum()
+                held_obj = held & (d_held > cfg.colour_ratio * d_ring0)[code]
         d_ring = np.bincount(code[ring], minlength=nb) / ring.sum()
         obj_bins = d_in > cfg.colour_ratio * d_ring
-        obj = region & obj_bins[code]
+        obj = (region & obj_bins[code]) | held_obj
+        debug.update(region=region, colour=obj)
         obj = cv2.morphologyEx(obj.astype(np.uint8), cv2.MORPH_OPEN, _disk(3))
         obj = cv2.morphologyEx(obj, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
         n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(obj, connectivity=8)
@@ -690,6 +776,16 @@ class BuiltinDetector:
             comp = labels == k
             if stats[k, cv2.CC_STAT_AREA] >= cfg.min_moved_area_frac * h * w and (comp & touch & cand).any():
                 keep |= comp
+        if keep.any() and cfg.edge_erode_px > 0:
+            # the rim pixels are blends of the object and the table (blur, anti-aliasing, shadow) and
+            # pass the colour test; a box around them is too large by about a pixel each side
+            keep = cv2.erode(keep.astype(np.uint8), _disk(2 * cfg.edge_erode_px + 1)).astype(bool)
+        if keep.any() and cfg.fill_holes:
+            # holes (a mug's opening, a specular patch) are part of the object's box anyway
+            inv = (~keep).astype(np.uint8)
+            n_cc, labels = cv2.connectedComponents(inv, connectivity=4)
+            outside = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+            keep |= ~np.isin(labels, outside) & (labels > 0)
         return keep if keep.any() else None
 
     def detect(self, frames: Iterable) -> dict[int, FrameDetections]:
