@@ -41,7 +41,9 @@ Clip level (``detect``; tried first, the per-frame and moved-object paths below 
   down while the fingers close, and holds still before it lifts. The *reach* is the frame of largest
   change of the registered hand mask (XOR over union, mean over ``reach_window``) among frames whose
   hands are clear of the frame border (a hand entering the view changes a lot too); the onset is the
-  first frame after it whose change is below ``max(rest_change, rest_frac * reach)``.
+  first frame after it whose change is below ``max(rest_change, rest_frac * reach)``. If no moved
+  object is found next to the hand there (a hand that enters mid-view and waits), the next strongest
+  reach (``reach_rel``, ``max_reaches``) is tried.
 * **The held object at rest**: a *reference frame* before the onset whose hand is at least
   ``reference_clear_px`` from the hand at the onset (the object is in view, unoccluded), against the
   median of the clip's last ``end_frames`` frames (the object has been moved). Pixels that differ there,
@@ -161,7 +163,7 @@ class BuiltinDetectorConfig:
     #: the hand mask, registered onto the previous frame, changes by less than ``rest_change`` (XOR over
     #: union); None: onset from the object's motion only (``grasp_lead_frames``)
     use_hand_rest: bool = True
-    rest_change: float = 0.08
+    rest_change: float = 0.07
     #: ... or less than this share of the reach's change, if that is more (fast clips: the hand's
     #: motion per frame scales with the frame rate)
     rest_frac: float = 0.15
@@ -170,6 +172,10 @@ class BuiltinDetectorConfig:
     reach_window: int = 3
     #: a reach weaker than this (XOR over union) is no reach: fall back to the object's motion onset
     min_reach_change: float = 0.2
+    #: other local maxima of the change reaching this share of the largest are reaches too; they are
+    #: tried, strongest first (at most ``max_reaches``), until one ends next to an object that was moved
+    reach_rel: float = 0.7
+    max_reaches: int = 3
     # --- the object at rest (with a rest onset): seen in a reference frame before the hand reaches it
     #: the reference frame is the latest one before the onset whose hand lies farther than this (px,
     #: work resolution) from the hand at the onset
@@ -179,6 +185,8 @@ class BuiltinDetectorConfig:
     #: ``search_px`` of the hand at the onset
     end_frames: int = 5
     search_px: int = 40
+    #: ... taken at least this many frames after the onset (the object needs time to be moved)
+    end_gap_frames: int = 5
     #: end frames are brought to the reference frame's exposure (per-channel median gain over the table)
     match_exposure: bool = True
     #: both images are blurred (Gaussian, this size in px) before the change test: registration is
@@ -193,6 +201,8 @@ class BuiltinDetectorConfig:
     held_part_colours: bool = True
     #: holes in the object mask are filled
     fill_holes: bool = True
+    #: smallest object (share of the frame; a spatula's handle is thin)
+    min_held_area_frac: float = 0.0005
     #: the mask is eroded by this many px (work resolution) at the end: its rim is colour blends
     edge_erode_px: int = 0
     #: changed regions that reach the frame border (the arm at the end) are left out, unless nothing
@@ -621,16 +631,21 @@ class BuiltinDetector:
         return self._reach_and_rest(hands, masks, w, h)[1]
 
     def _reach_and_rest(self, hands, masks, w: int, h: int) -> tuple[int | None, int | None]:
-        """``(reach frame, rest onset)``; see :meth:`_rest_onset`."""
+        """``(reach frame, rest onset)`` of the strongest reach; see :meth:`_rest_onset`."""
+        cands = self._reach_candidates(hands, masks, w, h)
+        return cands[0] if cands else (None, None)
+
+    def _reach_candidates(self, hands, masks, w: int, h: int) -> list[tuple[int, int]]:
+        """``(reach, rest onset)`` pairs, strongest reach first: local maxima of the hand-mask change of at
+        least ``reach_rel`` of the largest, each with the first rest after it."""
         cfg = self.config
         n = len(hands)
         b = cfg.border_margin_px
-        border = []
-        for k in range(n):
-            border.append(
-                not hands[k]
-                or any(x1 <= b or y1 <= b or x2 >= w - b or y2 >= h - b for x1, y1, x2, y2 in (hd.box for hd in hands[k]))
-            )
+        border = [
+            not hands[k]
+            or any(x1 <= b or y1 <= b or x2 >= w - b or y2 >= h - b for x1, y1, x2, y2 in (hd.box for hd in hands[k]))
+            for k in range(n)
+        ]
         change = np.ones(n)
         for k in range(1, n):
             union = int((masks[k] | masks[k - 1]).sum())
@@ -640,12 +655,22 @@ class BuiltinDetector:
         mean = np.convolve(change, np.ones(win) / win, mode="same")
         cands = [k for k in range(1, n) if not border[k] and not border[k - 1]]
         if not cands:
-            return None, None
-        reach = max(cands, key=lambda k: mean[k])
-        if mean[reach] < cfg.min_reach_change:
-            return None, None
-        level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
-        return reach, next((k for k in range(reach, n) if change[k] < level and not border[k]), None)
+            return []
+        top = max(float(mean[k]) for k in cands)
+        if top < cfg.min_reach_change:
+            return []
+        peaks = [
+            k
+            for k in cands
+            if mean[k] >= cfg.reach_rel * top and mean[k] >= mean[k - 1] and (k + 1 == n or mean[k] >= mean[k + 1])
+        ]
+        out = []
+        for reach in sorted(peaks, key=lambda k: (-mean[k], k)):
+            level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
+            rest = next((k for k in range(reach, n) if change[k] < level and not border[k]), None)
+            if rest is not None and all(rest != r for _, r in out):
+                out.append((reach, rest))
+        return out
 
     def _rest_object(self, smalls, skins, homs, hmasks, onset: int, debug: dict | None = None) -> np.ndarray | None:
         """The held object at rest, in frame-0 coordinates (see ``reference_clear_px``), or None.
@@ -661,7 +686,7 @@ class BuiltinDetector:
             return None
         near = cv2.dilate(at_onset, _disk(2 * cfg.reference_clear_px + 1)).astype(bool)
         ref_k = max((k for k in range(onset) if not (hmasks[k] & near).any()), default=None)
-        ends = list(range(max(onset + 1, n - cfg.end_frames), n))
+        ends = list(range(max(onset + cfg.end_gap_frames, n - cfg.end_frames), n))
         debug["ref_k"] = ref_k
         if ref_k is None or len(ends) < 2:
             return None
@@ -715,13 +740,16 @@ class BuiltinDetector:
             arm = np.isin(labels, arm_ids[arm_ids > 0])
             # bits of the arm cut off by the skin gap at the wrist go with it
             near_arm = cv2.dilate(arm.astype(np.uint8), _disk(2 * cfg.arm_grow_px + 1)).astype(bool)
+            # the sleeve of the hand in the reference frame (next to its skin) changed too
+            ref_hand = warp(skins[ref_k].astype(np.uint8), ref_k, cv2.INTER_NEAREST)
+            near_arm |= cv2.dilate(ref_hand, _disk(2 * (cfg.arm_grow_px + 5) + 1)).astype(bool)
             n_c, lab_c = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
             arm_c = np.unique(lab_c[near_arm & cand])
             drop = np.isin(lab_c, arm_c[arm_c > 0]) | arm
-            if (cand & ~drop).sum() >= cfg.min_moved_area_frac * h * w:
+            if (cand & ~drop).sum() >= cfg.min_held_area_frac * h * w:
                 cand &= ~drop
         debug.update(ref=ref, end=end, change=m > 0, cand=cand)
-        if cand.sum() < cfg.min_moved_area_frac * h * w:
+        if cand.sum() < cfg.min_held_area_frac * h * w:
             return None
         seeds = cand | hmasks[onset]
         if cfg.use_hull:
@@ -771,10 +799,11 @@ class BuiltinDetector:
         obj = cv2.morphologyEx(obj, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
         n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(obj, connectivity=8)
         touch = cv2.dilate(at_onset, _disk(2 * cfg.touch_px + 1)).astype(bool)
+        touch &= cv2.dilate(cand.astype(np.uint8), _disk(7)).astype(bool)
         keep = np.zeros((h, w), bool)
         for k in range(1, n_cc):
             comp = labels == k
-            if stats[k, cv2.CC_STAT_AREA] >= cfg.min_moved_area_frac * h * w and (comp & touch & cand).any():
+            if stats[k, cv2.CC_STAT_AREA] >= cfg.min_held_area_frac * h * w and (comp & touch).any():
                 keep |= comp
         if keep.any() and cfg.edge_erode_px > 0:
             # the rim pixels are blends of the object and the table (blur, anti-aliasing, shadow) and
@@ -885,10 +914,15 @@ class BuiltinDetector:
             last = H if H is not None else last
             filled.append(last)
         hmasks = self._registered_hands(hands, filled, w, h)
-        reach, onset = self._reach_and_rest(hands, hmasks, w, h)
-        if onset is None:
-            return None
-        obj0 = self._rest_object(smalls, skins, filled, hmasks, onset)
+        # the strongest reach first; a rest next to which nothing was moved is no grasp (a hand that
+        # enters the view and waits), then the next reach is tried
+        obj0, reach, onset = None, 0, 0
+        for cand_reach, cand_onset in self._reach_candidates(hands, hmasks, w, h)[: max(1, cfg.max_reaches)]:
+            obj0 = self._rest_object(smalls, skins, filled, hmasks, cand_onset)
+            if obj0 is not None and obj0.sum() >= cfg.min_moved_area_frac * h * w:
+                reach, onset = cand_reach, cand_onset
+                break
+            obj0 = None
         if obj0 is None:
             return None
         # the side: where the single hand waits before its reach (a right hand enters and waits on the
