@@ -210,6 +210,8 @@ class BuiltinDetectorConfig:
     drop_arm: bool = True
     #: changed pieces within this distance (px) of the arm are the arm too
     arm_grow_px: int = 6
+    #: ... except within this distance (px) of the hand at the onset, where arm and object touch
+    arm_keep_px: int = 10
     #: the object is the part of that (after the colour test) connected to pixels within ``touch_px`` of
     #: the hand at the onset
     touch_px: int = 12
@@ -746,6 +748,10 @@ class BuiltinDetector:
             n_c, lab_c = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
             arm_c = np.unique(lab_c[near_arm & cand])
             drop = np.isin(lab_c, arm_c[arm_c > 0]) | arm
+            if cfg.arm_keep_px > 0:
+                # next to the hand the object and the arm touch: keep that part (the colour test sorts
+                # it out: the sleeve's colours are seen at the end only)
+                drop &= ~cv2.dilate(at_onset, _disk(2 * cfg.arm_keep_px + 1)).astype(bool)
             if (cand & ~drop).sum() >= cfg.min_held_area_frac * h * w:
                 cand &= ~drop
         debug.update(ref=ref, end=end, change=m > 0, cand=cand)
