@@ -805,7 +805,9 @@ class BuiltinDetector:
         obj = cv2.morphologyEx(obj, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
         n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(obj, connectivity=8)
         touch = cv2.dilate(at_onset, _disk(2 * cfg.touch_px + 1)).astype(bool)
-        touch &= cv2.dilate(cand.astype(np.uint8), _disk(7)).astype(bool)
+        # next to the hand, and next to the change or on the held part (a thin object that the hand
+        # lifts towards the camera hardly changes)
+        touch &= cv2.dilate(cand.astype(np.uint8), _disk(7)).astype(bool) | held_obj
         keep = np.zeros((h, w), bool)
         for k in range(1, n_cc):
             comp = labels == k
