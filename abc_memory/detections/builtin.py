@@ -797,6 +797,10 @@ class BuiltinDetector:
                 d_held = np.bincount(code[held], minlength=nb) / held.sum()
                 d_ring0 = np.bincount(code[ring], minlength=nb) / ring.sum()
                 held_obj = held & (d_held > cfg.colour_ratio * d_ring0)[code]
+                # ... where the end frames do not show the same thing (the part moved or is still under
+                # the hand): table shapes the hand covered at the onset are back in view, unchanged
+                hidden = cv2.dilate(skin_end.astype(np.uint8), _disk(5)).astype(bool)
+                held_obj &= change | hidden
         d_ring = np.bincount(code[ring], minlength=nb) / ring.sum()
         obj_bins = d_in > cfg.colour_ratio * d_ring
         obj = (region & obj_bins[code]) | held_obj
