@@ -46,13 +46,23 @@ Clip level (``detect``; tried first, the per-frame and moved-object paths below 
   reach (``reach_rel``, ``max_reaches``) is tried.
 * **The held object at rest**: a *reference frame* before the onset whose hand is at least
   ``reference_clear_px`` from the hand at the onset (the object is in view, unoccluded), against the
-  median of the clip's last ``end_frames`` frames (the object has been moved). Pixels that differ there,
-  within ``search_px`` of the hand at the onset and not skin, are the object's old and new places and the
-  arm; a local colour test keeps those (grown by ``object_grow_px``, plus what the hand covers at the
-  onset) whose colour is ``colour_ratio`` times denser there than in a ring ``ring_px`` wide around them
-  (the table next to the object), connected to pixels within ``touch_px`` of the hand. The mask is found
-  once, in frame-0 coordinates, and warped into every frame: the box is tight (it excludes the hand,
-  which is absent from the reference frame) and whole (the hand's occlusion at the onset does not cut it).
+  median of the clip's last ``end_frames`` frames, at least ``end_gap_frames`` after the onset (the object
+  has been moved by then), each brought to the reference's exposure (``match_exposure``: one gain per
+  channel) and both blurred (``change_blur_px``). Non-skin pixels whose colour differs by more than
+  ``change_threshold``, within ``search_px`` of the hand at the onset, are the object's old and new places
+  and the arm; the arm (changed regions that reach the frame border, pieces within ``arm_grow_px`` of it
+  or of the reference frame's hand) is left out except within ``arm_keep_px`` of the hand. The convex
+  hull of what is left and of the hand at the onset (``use_hull``: a uniform object changes only along
+  its edges) holds the object and some table. A colour test then keeps the hull's pixels of the object's
+  colours: colours (``colour_bins`` per channel) seen in the changed pixels both in the reference frame
+  and at the end (the object in its old and new places; a table shape it uncovers or covers is seen in
+  one of them only; ``model_from_change``) that are ``colour_ratio`` times denser there than in a ring
+  ``ring_px`` wide around the hull (the table); plus, under the hand at the onset, pixels of colours rare
+  in the ring that the end frames do not show unchanged (the held part, hidden under the hand at the
+  end; ``held_part_colours``). What touches the hand at the onset (``touch_px``) and the change or the
+  held part is the object (at least ``min_held_area_frac`` of the frame), holes filled. The mask is
+  found once, in frame-0 coordinates, and warped into every frame: the box is tight (the hand is absent
+  from the reference frame) and whole (the hand's occlusion at the onset does not cut it).
 * **Contact** from the onset on, while the hand box overlaps the object box grown by
   ``contact_box_grow``. The hand's side: the half of the view the hand is in before its reach (median
   over frames with one hand; ``min_side_frames``), else the per-frame sleeve/position vote.
@@ -68,10 +78,13 @@ Clip path limits: it reports one object, the one the hand takes (other objects o
 reported); one grasp per clip (the first rest after the largest reach); the onset rule assumes the hand
 holds still when it touches (a hand that grabs in passing, or a hand that pauses in mid-air after its
 reach, gives a wrong onset: on the synthetic clips the onset is typically 1-4 frames early); the object
-must have been moved by the clip's end (else the fallback paths run); its colours must differ from the
-table next to it (an object in the table's own colours is cut short, table shapes of a rare colour that
-touch it are taken with it); the mask is warped by the table-plane homography, so after the onset the
-box does not follow the object as the hand carries it. Ids: ``builtin-skin-fg-v1``.
+must have been moved by the clip's end, and be larger than ``min_moved_area_frac`` (else the fallback
+paths run); its colours must differ from the table next to it (an object in the table's own colours is
+cut short; table shapes of a rare colour under the hand or inside the hull can be taken with it, and a
+sleeve in the object's colour can cut it); only its part within ``search_px`` of the hand is sought (a
+pan's body far from the handle is missed); the mask is warped by the table-plane homography, so after
+the onset the box does not follow the object as the hand carries it, and a tall object's top drifts
+with parallax. Ids: ``builtin-skin-fg-v1``.
 """
 
 from __future__ import annotations
@@ -195,29 +208,33 @@ class BuiltinDetectorConfig:
     #: the colour test runs over the convex hull of the change and the hand at the onset (a uniform
     #: object changes along its edges only); False: over those pixels grown by ``object_grow_px``
     use_hull: bool = True
-    #: the object's colour histogram comes from the changed pixels in the hull (False: the whole hull)
+    #: the object's colours are those of the changed pixels seen both in the reference frame and at the
+    #: end (False: those of the whole hull)
     model_from_change: bool = True
-    #: ... plus the colours under the hand at the onset (the held part, hidden at the end)
+    #: ... plus, under the hand at the onset, pixels of colours rare in the ring that the end frames do
+    #: not show unchanged (the held part, hidden under the hand at the end)
     held_part_colours: bool = True
     #: holes in the object mask are filled
     fill_holes: bool = True
     #: smallest object (share of the frame; a spatula's handle is thin)
     min_held_area_frac: float = 0.0005
-    #: the mask is eroded by this many px (work resolution) at the end: its rim is colour blends
+    #: the mask is eroded by this many px (work resolution) at the end, as its rim is colour blends
+    #: (0: off; 1 made no difference on the synthetic clips)
     edge_erode_px: int = 0
     #: changed regions that reach the frame border (the arm at the end) are left out, unless nothing
     #: else changed near the hand
     drop_arm: bool = True
-    #: changed pieces within this distance (px) of the arm are the arm too
+    #: changed pieces within this distance (px) of the arm, or of the reference frame's hand (+5), are
+    #: the arm too
     arm_grow_px: int = 6
     #: ... except within this distance (px) of the hand at the onset, where arm and object touch
     arm_keep_px: int = 10
-    #: the object is the part of that (after the colour test) connected to pixels within ``touch_px`` of
-    #: the hand at the onset
+    #: the object is what (after the colour test) touches pixels within ``touch_px`` of the hand at the
+    #: onset that are next to the change or on the held part
     touch_px: int = 12
-    #: colour refinement: pixels of the footprint grown by ``object_grow_px`` (and under the hand at the
-    #: onset) whose colour (``colour_bins`` per channel) is ``colour_ratio`` times denser there than in a
-    #: ring ``ring_px`` wide around it (the table next to the object) are the object
+    #: colour test: the hull grown by ``object_grow_px``; colours (``colour_bins`` per channel) that are
+    #: ``colour_ratio`` times denser in the object's pixels than in a ring ``ring_px`` wide around the
+    #: hull (the table next to the object) are the object's
     object_grow_px: int = 3
     ring_px: int = 12
     colour_bins: int = 8
