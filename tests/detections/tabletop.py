@@ -81,3 +81,31 @@ def clip(
         frames.append(img)
         truth.append({"contact": i >= onset, "hand_centre": (cx, cy), "object_box": obj})
     return frames, truth
+
+
+def grasp_clip(n: int = 30, w: int = 320, h: int = 240, seed: int = 0, side: str = "right"):
+    """Frames and truth of a grasp as egocentric clips show it: the hand waits low in the view (frames
+    0-5), reaches fast and slows down (6-11), holds still on the object (contact from frame 12), then
+    lifts it with the object (3 px a frame from frame 18)."""
+    rng = np.random.default_rng(seed)
+    base = table(rng, w, h)
+    obj0 = (130, 60, 190, 110)
+    sx = 1 if side == "right" else -1
+    start, end = np.array([160 + sx * 75, 200]), np.array([160, 128])
+    frames, truth = [], []
+    for i in range(n):
+        if i <= 5:
+            c = start
+        elif i < 12:
+            t = (i - 5) / 7
+            c = start + (end - start) * (1 - (1 - t) ** 3)
+        else:
+            c = end
+        lift = 3 * max(0, i - 17)
+        img = base.copy()
+        obj = (obj0[0], obj0[1] - lift, obj0[2], obj0[3] - lift)
+        draw_object(img, obj)
+        draw_hand(img, (int(round(c[0])), int(round(c[1])) - lift), side=side)
+        frames.append(img)
+        truth.append({"contact": i >= 12, "object_box": obj})
+    return frames, truth

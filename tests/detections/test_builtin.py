@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from tabletop import clip, draw_hand, draw_object, table  # noqa: E402
+from tabletop import clip, draw_hand, draw_object, grasp_clip, table  # noqa: E402
 
 from abc_memory.detections import DETECTOR_IDS, match_hands_to_objects  # noqa: E402
 from abc_memory.detections.builtin import BuiltinDetector, BuiltinDetectorConfig, skin_mask  # noqa: E402
@@ -182,3 +182,37 @@ def test_hand_scores_pass_the_default_event_threshold():
     dets = BuiltinDetector().detect(frames)
     scores = [h.score for d in dets.values() for h in d.hands]
     assert scores and min(scores) >= EventConfig().min_hand_score and max(scores) <= 1.0
+
+
+@pytest.mark.parametrize("side", ["right", "left"])
+def test_grasp_onset_object_at_rest_and_side(side):
+    frames, truth = grasp_clip(side=side)
+    dets = BuiltinDetector().detect(frames)
+    states = [bool(dets[i].hands and dets[i].hands[0].in_object_contact) for i in range(len(frames))]
+    true_onset = [t["contact"] for t in truth].index(True)
+    onset = states.index(True)
+    assert abs(onset - true_onset) <= 1
+    assert all(states[onset:])
+    for i in range(onset):  # the hand waits and reaches: the object box is the object at rest, whole
+        objs = dets[i].objects
+        assert len(objs) == 1 and iou(objs[0].box, truth[i]["object_box"]) > 0.85, i
+    assert all(d.hands[0].side == side for d in dets.values() if d.hands)
+    # the old clip rule (object motion minus a lead) is what use_hand_rest=False gives: a different path
+    old = BuiltinDetector(BuiltinDetectorConfig(use_hand_rest=False)).detect(frames)
+    assert iou(old[3].objects[0].box, truth[3]["object_box"]) < iou(dets[3].objects[0].box, truth[3]["object_box"])
+
+
+def test_grasp_without_motion_falls_back():
+    # the same clip cut before the lift: nothing was moved, so the rest path finds no object and the
+    # per-frame / moved-object rules decide (no exception, every frame answered)
+    frames, _ = grasp_clip(n=16)
+    det = BuiltinDetector()
+    cfg = det.config
+    smalls = [det._work(f)[0] for f in frames]
+    skins = [skin_mask(s, cfg) for s in smalls]
+    hands = [det._hands(s) for s in skins]
+    homs = det._register(smalls, skins)
+    shapes = [f.shape for f in frames]
+    assert det._detect_rest(list(range(16)), shapes, [1.0] * 16, smalls, skins, hands, homs) is None
+    dets = det.detect(frames)
+    assert sorted(dets) == list(range(16))
