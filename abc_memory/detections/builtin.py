@@ -60,7 +60,8 @@ Clip level (``detect``; tried first, the per-frame and moved-object paths below 
   ``ring_px`` wide around the hull (the table); plus, under the hand at the onset, pixels of colours rare
   in the ring that the end frames do not show unchanged (the held part, hidden under the hand at the
   end; ``held_part_colours``). What touches the hand at the onset (``touch_px``) and the change or the
-  held part is the object (at least ``min_held_area_frac`` of the frame), holes filled. The mask is
+  held part is the object (at least ``min_held_area_frac`` of the frame), grown over connected pixels of
+  its colours within ``grow_px`` of the hull (a pan's body beyond the search area), holes filled. The mask is
   found once, in frame-0 coordinates, and warped into every frame: the box is tight (the hand is absent
   from the reference frame) and whole (the hand's occlusion at the onset does not cut it).
 * **Contact** from the onset on, while the hand box overlaps the object box grown by
@@ -81,8 +82,9 @@ reach, gives a wrong onset: on the synthetic clips the onset is typically 1-4 fr
 must have been moved by the clip's end, and be larger than ``min_moved_area_frac`` (else the fallback
 paths run); its colours must differ from the table next to it (an object in the table's own colours is
 cut short; table shapes of a rare colour under the hand or inside the hull can be taken with it, and a
-sleeve in the object's colour can cut it); only its part within ``search_px`` of the hand is sought (a
-pan's body far from the handle is missed); the mask is warped by the table-plane homography, so after
+sleeve in the object's colour can cut it); its parts farther than ``search_px`` + ``grow_px`` from the
+hand are missed, and so are parts of other colours beyond ``search_px`` (a pan's body far from its
+handle); the mask is warped by the table-plane homography, so after
 the onset the box does not follow the object as the hand carries it, and a tall object's top drifts
 with parallax. Ids: ``builtin-skin-fg-v1``.
 """
@@ -214,6 +216,8 @@ class BuiltinDetectorConfig:
     #: ... plus, under the hand at the onset, pixels of colours rare in the ring that the end frames do
     #: not show unchanged (the held part, hidden under the hand at the end)
     held_part_colours: bool = True
+    #: the object's colours are grown from the hull over connected pixels within this distance (px; 0: off)
+    grow_px: int = 40
     #: holes in the object mask are filled
     fill_holes: bool = True
     #: smallest object (share of the frame; a spatula's handle is thin)
@@ -822,6 +826,14 @@ class BuiltinDetector:
         obj_bins = d_in > cfg.colour_ratio * d_ring
         obj = (region & obj_bins[code]) | held_obj
         debug.update(region=region, colour=obj)
+        if cfg.grow_px > 0:
+            # the object's colours continue beyond the hull (a pan's body far from its handle): pixels of
+            # those colours within ``grow_px`` of the hull, connected to it, are the object too
+            near = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.grow_px + 1)).astype(bool) & valid
+            grown = (obj_bins[code] & near & ~ref_skin) | obj
+            n_g, lab_g = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
+            ids = np.unique(lab_g[obj])
+            obj = np.isin(lab_g, ids[ids > 0])
         obj = cv2.morphologyEx(obj.astype(np.uint8), cv2.MORPH_OPEN, _disk(3))
         obj = cv2.morphologyEx(obj, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
         n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(obj, connectivity=8)
