@@ -41,7 +41,8 @@ Clip level (``detect``; tried first, the per-frame and moved-object paths below 
   down while the fingers close, and holds still before it lifts. The *reach* is the frame of largest
   change of the registered hand mask (XOR over union, mean over ``reach_window``) among frames whose
   hands are clear of the frame border (a hand entering the view changes a lot too); the onset is the
-  first frame after it whose change is below ``max(rest_change, rest_frac * reach)``. If no moved
+  first frame after it from which the mask changes by less than ``max(rest_change, rest_frac * reach)``
+  over the next ``rest_span`` frames. If no moved
   object is found next to the hand there (a hand that enters mid-view and waits), the next strongest
   reach (``reach_rel``, ``max_reaches``) is tried.
 * **The held object at rest**: a *reference frame* before the onset whose hand is at least
@@ -179,6 +180,9 @@ class BuiltinDetectorConfig:
     #: union); None: onset from the object's motion only (``grasp_lead_frames``)
     use_hand_rest: bool = True
     rest_change: float = 0.07
+    #: the change is measured from each frame to the one ``rest_span`` frames later (the hand stays
+    #: still from the onset on; a span over 1 also sees the slow end of the fingers' closing)
+    rest_span: int = 2
     #: ... or less than this share of the reach's change, if that is more (fast clips: the hand's
     #: motion per frame scales with the frame rate)
     rest_frac: float = 0.15
@@ -670,6 +674,7 @@ class BuiltinDetector:
             for k in range(n)
         ]
         change = np.ones(n)
+        change[0] = 0.0  # no frame before the first
         for k in range(1, n):
             union = int((masks[k] | masks[k - 1]).sum())
             if union:
@@ -687,10 +692,16 @@ class BuiltinDetector:
             for k in cands
             if mean[k] >= cfg.reach_rel * top and mean[k] >= mean[k - 1] and (k + 1 == n or mean[k] >= mean[k + 1])
         ]
+        span = max(1, int(cfg.rest_span))
+        ahead = np.ones(n)  # change from frame k to frame k + span: the hand stays still from k on
+        for k in range(n - span):
+            union = int((masks[k] | masks[k + span]).sum())
+            if union:
+                ahead[k] = float((masks[k] ^ masks[k + span]).sum()) / union
         out = []
         for reach in sorted(peaks, key=lambda k: (-mean[k], k)):
             level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
-            rest = next((k for k in range(reach, n) if change[k] < level and not border[k]), None)
+            rest = next((k for k in range(reach, n) if ahead[k] < level and not border[k]), None)
             if rest is not None and all(rest != r for _, r in out):
                 out.append((reach, rest))
         return out
