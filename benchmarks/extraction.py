@@ -299,16 +299,17 @@ def render_md(r: dict) -> str:
               "- `cup`: a side grip seen from above puts the fingers over the cup's opening in the image, and the "
               "ground truth excludes the opening; the mean of the skin pixels lands there (a 2-D limit of the "
               "paper's method).",
-              "- `builtin` figures measure the built-in detector, not the extraction: with the same clips and "
-              "ground-truth boxes the extraction scores the rows above. Its contact onset (the hand coming to "
-              "rest) is typically 1-4 frames early, and the extraction is sensitive to that: with ground-truth "
-              "boxes, moving the onset by one frame costs 0.06-0.11 of hit rate on these clips; see "
-              "`detector.md` for box IoU and onset error.",
+              "- `builtin` figures measure the built-in detector (late contact onset, loose object boxes), not "
+              "the extraction: with the same clips and ground-truth boxes the extraction scores the rows above.",
               "- Throughput: `ratio` = build time / plain decode time of the same clip, same run; both include "
               "opening the container; the build adds hashing, detections, features on the chain frames only, "
               "the crop PNG and the embedding.",
               "- Contact sheets (jsonl detections; red: the 5 points, green: their mean): "
-              "`benchmarks/results/extraction_sheets/*.png` (copied from `--sheets` output in the work folder)."]
+              "`benchmarks/results/extraction_sheets/*.png` (copied from `--sheets` output in the work folder).",
+              "- `builtin` since the hand-rest detector: contact onset from the hand coming to rest (typically "
+              "1-4 frames early, see `detector.md`), object boxes from the object at rest; the remark on late "
+              "onset and loose boxes above is about the detector before it. With ground-truth boxes, moving the "
+              "onset by one frame costs 0.06-0.11 of hit rate on these clips."]
     lines += ["", "## By category (hit_rate / yield)", "", "| category | " + " | ".join(r["detectors"]) + " |",
               "| --- |" + " --- |" * len(r["detectors"])]
     for cat in r["categories"]:
