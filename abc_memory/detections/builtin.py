@@ -58,11 +58,12 @@ Clip level (``detect``; tried first, the per-frame and moved-object paths below 
   colours: colours (``colour_bins`` per channel) seen in the changed pixels both in the reference frame
   and at the end (the object in its old and new places; a table shape it uncovers or covers is seen in
   one of them only; ``model_from_change``) that are ``colour_ratio`` times denser there than in a ring
-  ``ring_px`` wide around the hull (the table); plus, under the hand at the onset, pixels of colours rare
-  in the ring that the end frames do not show unchanged (the held part, hidden under the hand at the
-  end; ``held_part_colours``). What touches the hand at the onset (``touch_px``) and the change or the
-  held part is the object (at least ``min_held_area_frac`` of the frame), grown over connected pixels of
-  its colours within ``grow_px`` of the hull (a pan's body beyond the search area), holes filled. The mask is
+  ``ring_px`` wide around the hull, of unchanged pixels only (the table; ``ring_unchanged``); plus,
+  under the hand at the onset, pixels of colours rare in the ring that the end frames do not show
+  unchanged (the held part, hidden under the hand at the end; ``held_part_colours``). What touches the
+  hand at the onset (``touch_px``) and the change or the held part is the object (at least
+  ``min_held_area_frac`` of the frame), grown over connected pixels of its colours within ``grow_px`` of
+  the hull (a pan's body beyond the search area), holes filled. The mask is
   found once, in frame-0 coordinates, and warped into every frame: the box is tight (the hand is absent
   from the reference frame) and whole (the hand's occlusion at the onset does not cut it).
 * **Contact** from the onset on, while the hand box overlaps the object box grown by
@@ -245,6 +246,8 @@ class BuiltinDetectorConfig:
     #: hull (the table next to the object) are the object's
     object_grow_px: int = 3
     ring_px: int = 12
+    #: the ring holds unchanged pixels only (the table, not the moved object's far side)
+    ring_unchanged: bool = True
     colour_bins: int = 8
     colour_ratio: float = 1.5
     #: the hand's side is where it is (left / right half of the view) in the frames before its reach,
@@ -803,6 +806,10 @@ class BuiltinDetector:
         ring = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.ring_px + 1)).astype(bool) & ~region & valid
         ref_skin = warp(cv2.dilate(skins[ref_k].astype(np.uint8), _disk(7)), ref_k, cv2.INTER_NEAREST) > 0
         ring &= ~ref_skin
+        if cfg.ring_unchanged:
+            # the table around the hull is what did not change: the moved object's far side (outside the
+            # hull when it is larger than the search area) is left out of the table's colours
+            ring &= ~cv2.dilate((m > 0).astype(np.uint8), _disk(5)).astype(bool)
         region &= ~ref_skin  # the hand elsewhere in the reference frame is no object
         if region.sum() < 10 or ring.sum() < 10:
             return None
