@@ -305,7 +305,11 @@ def render_md(r: dict) -> str:
               "opening the container; the build adds hashing, detections, features on the chain frames only, "
               "the crop PNG and the embedding.",
               "- Contact sheets (jsonl detections; red: the 5 points, green: their mean): "
-              "`benchmarks/results/extraction_sheets/*.png` (copied from `--sheets` output in the work folder)."]
+              "`benchmarks/results/extraction_sheets/*.png` (copied from `--sheets` output in the work folder).",
+              "- `builtin` since the hand-rest detector: contact onset from the hand coming to rest (typically "
+              "1-4 frames early, see `detector.md`), object boxes from the object at rest; the remark on late "
+              "onset and loose boxes above is about the detector before it. With ground-truth boxes, moving the "
+              "onset by one frame costs 0.06-0.11 of hit rate on these clips."]
     lines += ["", "## By category (hit_rate / yield)", "", "| category | " + " | ".join(r["detectors"]) + " |",
               "| --- |" + " --- |" * len(r["detectors"])]
     for cat in r["categories"]:
