@@ -299,17 +299,15 @@ def render_md(r: dict) -> str:
               "- Synthetic data changes of this round: the hand's thumb opposes the fingers (it used to point "
               "up along a held cylinder, over a cup's opening or a glass's bowl), and a bottle's label and a "
               "cup's band are part of the body in the ground truth (they are where people hold them).",
-              "- `builtin` figures measure the built-in detector (late contact onset, loose object boxes), not "
-              "the extraction: with the same clips and ground-truth boxes the extraction scores the rows above.",
               "- Throughput: `ratio` = build time / plain decode time of the same clip, same run; both include "
               "opening the container; the build adds hashing, detections, features on the chain frames only, "
               "the crop PNG and the embedding.",
               "- Contact sheets (jsonl detections; red: the 5 points, green: their mean): "
               "`benchmarks/results/extraction_sheets/*.png` (copied from `--sheets` output in the work folder).",
-              "- `builtin` since the hand-rest detector: contact onset from the hand coming to rest (typically "
-              "1-4 frames early, see `detector.md`), object boxes from the object at rest; the remark on late "
-              "onset and loose boxes above is about the detector before it. With ground-truth boxes, moving the "
-              "onset by one frame costs 0.06-0.11 of hit rate on these clips."]
+              "- `builtin` figures measure the built-in detector as much as the extraction (with ground-truth "
+              "boxes the same clips score the rows above): contact onset from the hand coming to rest "
+              "(typically 1-4 frames early, see `detector.md`), object boxes from the object at rest. With "
+              "ground-truth boxes, moving the onset by one frame costs 0.06-0.11 of hit rate on these clips."]
     lines += ["", "## By category (hit_rate / yield)", "", "| category | " + " | ".join(r["detectors"]) + " |",
               "| --- |" + " --- |" * len(r["detectors"])]
     for cat in r["categories"]:
