@@ -86,6 +86,18 @@ class SamplerConfig:
     min_region_points: int = 4
     table_z: float | None = 0.0  # world z of the table top (None: no table known)
     table_margin: float = 0.004  # finger tips and palm stay this far above the table
+    # Single-view occlusion: one view sees only the near side of a part, so along a closing
+    # line that runs away from the camera the part's far end is often not observed (a bottle
+    # closed front-to-back measures half its diameter, and the back finger would sweep into
+    # its hidden half). With a visibility test (``hidden``, from the depth image), each end of
+    # the enclosed segment is probed ``occlusion_probe`` beyond it at ``occlusion_samples``
+    # depths along the pads; if more than ``occlusion_max_hidden`` of an end's probes lie
+    # over ``occlusion_tolerance`` behind an observed surface, the part may go on there
+    # unseen and the candidate is dropped.
+    occlusion_probe: float = 0.006
+    occlusion_samples: int = 4
+    occlusion_tolerance: float = 0.01
+    occlusion_max_hidden: float = 0.5
     # score = w_top * (approach . down) + w_antipodal * (normals along the closing axis)
     #         + w_narrow * (1 - width / usable opening): top-down, antipodal, across the part
     w_top: float = 0.4
@@ -337,8 +349,13 @@ def sample_antipodal(
     up: np.ndarray = np.array([0.0, 0.0, 1.0]),
     cfg: SamplerConfig = SamplerConfig(),
     gripper: GripperConfig = GripperConfig(),
+    hidden=None,
 ) -> list[Grasp]:
     """Antipodal grasps on a (single-view) object cloud.
+
+    ``hidden`` (optional): ``hidden(points [M, 3]) -> [M]`` metres each point lies behind the
+    observed surface (:func:`runtime.grasp.pointcloud.hidden_depth`); with it, candidates
+    whose enclosed part may extend unseen past either finger are dropped (``occlusion_*``).
 
     Seeds are drawn near ``focus`` (p*) and uniformly; per seed, closing axes come from
     antipodal partners (both PCA normals inside the friction cone of the pair axis) and,
@@ -479,7 +496,8 @@ def sample_antipodal(
         li = np.array(tree.query_ball_point(pts[s], reach_obj), int)
         si = np.array(scene_tree.query_ball_point(pts[s], reach_scene), int)
         r_s, c_s, k_s = rots[sel], centres[sel], kinds[sel]
-        res, kept = _evaluate(pts[li], normals[li], scene[si], r_s, c_s, k_s, up, cfg, gripper, cfg.grasp_depth)
+        res, kept = _evaluate(pts[li], normals[li], scene[si], r_s, c_s, k_s, up, cfg, gripper, cfg.grasp_depth,
+                              hidden=hidden)
         out.extend(res)
         for depth in cfg.fallback_depths:
             left = np.setdiff1d(np.nonzero(k_s == 1)[0], kept)
@@ -487,15 +505,31 @@ def sample_antipodal(
                 break
             # only while the closing line still passes through the part's middle (a thin bar)
             res, kept2 = _evaluate(pts[li], normals[li], scene[si], r_s[left], c_s[left], k_s[left], up, cfg,
-                                   gripper, depth, max_width=2 * depth + cfg.voxel_size)
+                                   gripper, depth, max_width=2 * depth + cfg.voxel_size, hidden=hidden)
             out.extend(res)
             kept = np.concatenate([kept, left[kept2]])
     return out
 
 
+def _end_hidden(centres, rots, lo, hi, x_lo, x_hi, mask, hidden, cfg: SamplerConfig) -> np.ndarray:
+    """Per candidate (where ``mask``): whether either end of the enclosed segment [lo, hi]
+    (closing-axis offsets from ``centres``, spanning approach offsets [x_lo, x_hi]) may
+    continue unseen: most of its probes lie behind an observed surface."""
+    out = np.zeros(len(centres), bool)
+    idx = np.nonzero(mask)[0]
+    t = np.linspace(0.0, 1.0, cfg.occlusion_samples)
+    xp = x_lo[idx, None] + t[None] * (x_hi[idx] - x_lo[idx])[:, None]  # [K, S]
+    for end in (lo[idx] - cfg.occlusion_probe, hi[idx] + cfg.occlusion_probe):
+        probes = (centres[idx, None] + xp[..., None] * rots[idx, None, :, 0]
+                  + end[:, None, None] * rots[idx, None, :, 1])  # [K, S, 3]
+        behind = np.asarray(hidden(probes.reshape(-1, 3))).reshape(len(idx), -1) > cfg.occlusion_tolerance
+        out[idx] |= behind.mean(axis=1) > cfg.occlusion_max_hidden
+    return out
+
+
 def _evaluate(
     pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig, depth: float,
-    max_width: float | None = None,
+    max_width: float | None = None, hidden=None,
 ) -> tuple[list[Grasp], np.ndarray]:
     """Depth, table, enclosure and collision steps for one seed's candidates; returns the
     grasps and the indices (into the inputs) of the candidates they come from."""
@@ -554,10 +588,15 @@ def _evaluate(
     quality = np.where(
         ok, (np.abs((n_lo * yaxis).sum(1)) + np.abs((n_hi * yaxis).sum(1))) / 2, 0.0
     )
-    centres = centres + ((hi + lo) / 2)[:, None] * rots[:, :, 1]
     keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= usable_width(g))
     if max_width is not None:
         keep &= widths <= max_width
+    if hidden is not None and cfg.occlusion_samples > 0 and keep.any():
+        xs = np.take_along_axis(x, order, axis=1)
+        x_lo = np.where(inseg, xs, np.inf).min(axis=1)
+        x_hi = np.where(inseg, xs, -np.inf).max(axis=1)
+        keep &= ~_end_hidden(centres, rots, lo, hi, x_lo, x_hi, keep, hidden, cfg)
+    centres = centres + ((hi + lo) / 2)[:, None] * rots[:, :, 1]
     if not keep.any():
         return [], none
     rots, centres, widths, quality, kinds = rots[keep], centres[keep], widths[keep], quality[keep], kinds[keep]

@@ -21,6 +21,7 @@ from runtime.grasp.pointcloud import (
     PointCloudConfig,
     backproject,
     contact_point_3d,
+    hidden_depth,
     object_cloud,
     subsample_index,
     valid_depth,
@@ -43,6 +44,9 @@ class GraspConfig:
     scene_radius: float = 0.2  # ... within this distance of the object cloud's centre
     transfer_clearance: float = 0.10  # the move to the pre-grasp passes this far above the observed scene
     scene_window: float = 0.75  # ... in a pixel window this many object sizes around the object
+    # drop sampled candidates whose enclosed part may go on unseen behind what the camera saw
+    # (SamplerConfig.occlusion_*; tested against the depth image)
+    occlusion_check: bool = True
 
 
 @dataclass
@@ -127,7 +131,11 @@ class GraspPlanner:
             on_part = part[px[:, 1], px[:, 0]]
         source = "antipodal"
         if candidates is None:
-            grasps = sample_antipodal(obj_pts, scene_pts, p_star, up, sampler, cfg.gripper)
+            def hidden(pts, _d=depth, _c=camera, _cfg=cfg.cloud):
+                return hidden_depth(pts, _d, _c, _cfg)
+
+            grasps = sample_antipodal(obj_pts, scene_pts, p_star, up, sampler, cfg.gripper,
+                                      hidden=hidden if cfg.occlusion_check else None)
         elif isinstance(candidates, list) and all(isinstance(g, Grasp) for g in candidates):
             grasps, source = candidates, "given"
         else:

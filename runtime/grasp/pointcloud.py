@@ -216,3 +216,29 @@ def project(points_world: np.ndarray, camera: Camera) -> np.ndarray:
         pts = pts @ inv[:3, :3].T + inv[:3, 3]
     z = np.where(np.abs(pts[:, 2]) < 1e-9, 1e-9, pts[:, 2])
     return np.stack([pts[:, 0] / z * camera.fx + camera.cx, pts[:, 1] / z * camera.fy + camera.cy], 1)
+
+
+def hidden_depth(points_world: np.ndarray, depth: np.ndarray, camera: Camera,
+                 cfg: PointCloudConfig = PointCloudConfig()) -> np.ndarray:
+    """How far (metres, along the camera's optical axis) each world point lies behind the
+    surface the depth image observed on its pixel: > 0 means the point is hidden (occluded)
+    by something seen, so whether it is free is unknown; <= 0 means it lies in observed free
+    space. Points outside the image, behind the camera or on pixels without valid depth give 0."""
+    pts = np.atleast_2d(np.asarray(points_world, float))
+    cam = pts
+    if camera.cam_to_world is not None:
+        inv = np.linalg.inv(camera.cam_to_world)
+        cam = pts @ inv[:3, :3].T + inv[:3, 3]
+    out = np.zeros(len(pts))
+    z = cam[:, 2]
+    front = z > 1e-6
+    u = np.full(len(pts), -1)
+    v = np.full(len(pts), -1)
+    u[front] = np.round(cam[front, 0] / z[front] * camera.fx + camera.cx).astype(int)
+    v[front] = np.round(cam[front, 1] / z[front] * camera.fy + camera.cy).astype(int)
+    inside = front & (u >= 0) & (u < depth.shape[1]) & (v >= 0) & (v < depth.shape[0])
+    if inside.any():
+        d = np.asarray(depth, float)[v[inside], u[inside]]
+        ok = valid_depth(d, cfg)
+        out[np.nonzero(inside)[0][ok]] = z[inside][ok] - d[ok]
+    return out
