@@ -242,3 +242,41 @@ def test_real_ik_refuses_an_unreachable_pose():
         assert not far and perr_far > 0.5
     finally:
         kin.close()
+
+
+def test_hidden_depth_behind_and_in_front_of_the_observed_surface():
+    from runtime.grasp.pointcloud import hidden_depth
+
+    cam = overhead_camera()
+    depth, _ = box_depth(cam)
+    h = hidden_depth(np.array([[0.5, 0.0, 0.01], [0.5, 0.0, 0.05], [0.5, 0.1, 0.001]]), depth, cam)
+    assert h[0] > 0.015  # inside the box, under its observed top
+    assert h[1] < 0  # above it: observed free space
+    assert h[2] < 0.002  # beside it, just above the table
+
+
+def test_sampler_drops_closings_whose_far_end_is_hidden():
+    """A vertical cylinder seen from -x shows only its front half: a closing line along x
+    measures half its diameter, and the back finger would sweep into the hidden half."""
+    r, c = 0.022, np.array([0.5, 0.0])
+    ang = np.linspace(np.pi / 2, 3 * np.pi / 2, 40)  # the half facing -x
+    zs = np.linspace(0.01, 0.12, 28)
+    pts = np.array([[c[0] + r * np.cos(a), c[1] + r * np.sin(a), z] for a in ang for z in zs])
+
+    def hidden(p):  # metres behind the front surface along +x (the view direction)
+        dy = p[:, 1] - c[1]
+        inside = np.abs(dy) < r
+        front = c[0] - np.sqrt(np.clip(r**2 - dy**2, 0.0, None))
+        return np.where(inside, p[:, 0] - front, -1.0)
+
+    cfg = SamplerConfig(num_seeds=24, vertical_yaws=0, bar_yaws_deg=())
+    free = sample_antipodal(pts, None, np.array([0.478, 0.0, 0.07]), cfg=cfg)
+    seen = sample_antipodal(pts, None, np.array([0.478, 0.0, 0.07]), cfg=cfg, hidden=hidden)
+
+    def along_view(gs):
+        return [g for g in gs if abs(g.closing[0]) > 0.9 and abs(g.translation[1]) < 0.01 and g.width > 0.015]
+
+    # without the test: many half-diameter grasps front to back; with it, fewer (13 of 23 remain here:
+    # those whose pads lie half beside the cylinder, in observed free space, pass the probe)
+    assert len(along_view(seen)) < len(along_view(free))
+    assert any(abs(g.closing[1]) > 0.9 and g.width > 2 * r - 0.006 for g in seen)  # across the view stays
