@@ -49,28 +49,33 @@ def test_drawer_is_pulled_open_along_the_face_normal(scenes):
     assert out.sim.pull_motion >= 0.03
 
 
-@pytest.mark.parametrize("seed", [0, 3])
-def test_door_lever_turns_in_the_grip(seed):
-    """Fingers pinching a lever must let the door swing (torsion of a pad, not of a 1 m patch)
-    and the pull must follow the door's arc: the door faces the robot, the hand pulls the
-    lever along the door's normal."""
+def _door_pull(seed: int, lift_m: float = 0.0, push_m: float = -0.01):
+    """Execute a pinch of a door lever (door front facing the robot, a little sideways) and a
+    pull along the door's normal; the grasp ``lift_m`` above the lever, ``push_m`` out of the face."""
     from abc_memory.synth.objects import matrix_to_quat, sample_object
 
     spec = sample_object("door_handle", seed)
-    yaw = np.radians(-150.0)  # the door's front faces the robot (at the origin), a little sideways
+    yaw = np.radians(-150.0)
     r = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
     g = np.array(spec.grasp["center"])
     pos = np.array([0.62, 0.0, 0.0]) - r @ np.array([g[0], g[1], 0.0])
     obj = {"spec": spec.to_json(), "position": pos.tolist(), "orientation": list(matrix_to_quat(r)), "fixed": True}
     n = r @ np.array([1.0, 0.0, 0.0])  # the door's outward normal
-    c = r @ g + pos
+    c = r @ g + pos + np.array([0.0, 0.0, lift_m])
     x = -n  # into the face, fingers above and below the lever
     y = np.array([0.0, 0.0, 1.0])
-    grasp = Grasp(np.stack([x, y, np.cross(x, y)], axis=1), c + 0.01 * x, spec.grasp["width"],
+    grasp = Grasp(np.stack([x, y, np.cross(x, y)], axis=1), c + push_m * n, spec.grasp["width"],
                   info={"pull_direction": n.tolist()})
     with GraspScene(SimConfig()) as world:
         world.add_object(_spawner(obj))
-        res = world.execute(grasp)
+        return world.execute(grasp)
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_door_lever_turns_in_the_grip(seed):
+    """Fingers pinching a lever must let the door swing (torsion of a pad, not of a 1 m patch)
+    and the pull must follow the door's arc."""
+    res = _door_pull(seed)
     assert res.executed and res.affordance_hit and res.first_contact_links == [4], res.to_json()
     # the door swings open well past the 3 cm mark (it stayed shut, < 1 cm, under a 1 m torsion patch)
     assert res.pull_motion >= 0.05, res.to_json()
@@ -88,22 +93,7 @@ def test_frisbee_is_lifted_by_a_rim_pinch(scenes):
 
 
 def test_pull_is_not_scored_when_the_fingers_miss_the_handle():
-    """A hand that closes beside the lever and pulls moves nothing while holding it."""
-    from abc_memory.synth.objects import matrix_to_quat, sample_object
-
-    spec = sample_object("door_handle", 0)
-    yaw = np.radians(-150.0)
-    r = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
-    g = np.array(spec.grasp["center"])
-    pos = np.array([0.62, 0.0, 0.0]) - r @ np.array([g[0], g[1], 0.0])
-    obj = {"spec": spec.to_json(), "position": pos.tolist(), "orientation": list(matrix_to_quat(r)), "fixed": True}
-    n = r @ np.array([1.0, 0.0, 0.0])
-    c = r @ g + pos + np.array([0.0, 0.0, 0.12])  # 12 cm above the lever, in the air in front of the door
-    x = -n
-    y = np.array([0.0, 0.0, 1.0])
-    grasp = Grasp(np.stack([x, y, np.cross(x, y)], axis=1), c + 0.02 * n, spec.grasp["width"],
-                  info={"pull_direction": n.tolist()})
-    with GraspScene(SimConfig()) as world:
-        world.add_object(_spawner(obj))
-        res = world.execute(grasp)
+    """A hand that closes 12 cm above the lever, in the air in front of the door, and pulls
+    moves nothing while holding it."""
+    res = _door_pull(0, lift_m=0.12, push_m=0.02)
     assert res.executed and not res.lift_success and res.pull_motion_held < 0.03, res.to_json()
