@@ -26,7 +26,7 @@ def _with_progress(console: Console, label: str, total: int, fn):
 
 
 def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
-    from abc_memory.synth.objects import GRASPABLE_CATEGORIES, SEEN_CATEGORIES, UNSEEN_CATEGORIES
+    from abc_memory.synth.objects import SEEN_CATEGORIES, UNSEEN_CATEGORIES
 
     console = Console()
     out = Path(out)
@@ -120,7 +120,7 @@ def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
     grasp_dir = out / "grasps"
     grasp_dir.mkdir()
     outcomes = []
-    graspable = [p for p in scene_paths if Path(p).parent.name in GRASPABLE_CATEGORIES]
+    graspable = list(scene_paths)  # drawers and doors too: they are scored on a close-and-pull
     # videos of one scene each of several categories, seen and unseen alternately
     firsts = {}
     for p in graspable:
@@ -163,7 +163,7 @@ def run_demo(out: str | Path, cfg, use_flow: bool = True) -> int:
             lines.append(f"| {g} | {a['n']} | {a['sr']:.3f} | {a['nss']:.3f} | {a['dtm']:.3f} | {c['sr']:.3f} | "
                          f"{r['sr']:.3f} |")
     lines += ["", "## Simulated grasps (Franka Panda, PyBullet)", "",
-              "| split | n | lift success | affordance hit |", "|---|---|---|---|"]
+              "| split | n | lift success (a pull for drawers and doors) | affordance hit |", "|---|---|---|---|"]
     for name, group in (("seen", [o for o in outcomes if o.category in seen_set]),
                         ("unseen", [o for o in outcomes if o.category not in seen_set]),
                         ("overall", outcomes)):
