@@ -119,7 +119,8 @@ def main(argv=None) -> int:
                 tables[name] = _table(store)
                 rows.append({"mode": name, "wall_s": round(wall, 2), "videos": n,
                              "built": res["counts"].get("built", 0), "cached": res["counts"].get("cached", 0),
-                             "records": len(tables[name])})
+                             "failed": res["counts"].get("failed", 0), "records": len(tables[name]),
+                             "errors": [v.get("error") for v in res.get("videos", []) if v.get("status") == "failed"]})
                 print(f"{name:18s} {wall:7.1f} s  {res['counts']}")
 
             timed("loop", lambda: _loop(inbox, stores / "loop", args.detector), stores / "loop")
@@ -147,10 +148,12 @@ def main(argv=None) -> int:
           "the LocalCluster). Baseline: the same task function in a plain loop, in the same run. "
           f"Load average (1, 5, 15 min) at start {load['start']}, at end {load['end']}: on a shared 2-core "
           "machine other work competes, so parallel speed-ups are bounded by what is left.", "",
-          "| mode | wall s | speed-up vs loop | built | cached | records | same memory as loop |",
-          "| --- | --- | --- | --- | --- | --- | --- |"]
+          "| mode | wall s | speed-up vs loop | built | cached | failed | records | same memory as loop |",
+          "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     md += [f"| {r['mode']} | {r['wall_s']} | {r['speedup_vs_loop']} | {r['built']} | {r['cached']} | "
-           f"{r['records']} | {r['same_memory_as_loop']} |" for r in rows]
+           f"{r['failed']} | {r['records']} | {r['same_memory_as_loop']} |" for r in rows]
+    for r in rows:  # a failed video is reported and rebuilt by the next run; say why it failed
+        md += [f"- {r['mode']}: failed: {e}" for e in r["errors"]]
     write_results(args.name, payload, "\n".join(md))
     print("\n".join(md))
     return 0 if all(r["same_memory_as_loop"] for r in rows) else 1
