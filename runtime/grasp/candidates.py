@@ -100,6 +100,14 @@ class SamplerConfig:
     occlusion_max_hidden: float = 0.5
     # score = w_top * (approach . down) + w_antipodal * (normals along the closing axis)
     #         + w_narrow * (1 - width / usable opening): top-down, antipodal, across the part
+    # The enclosed part's outermost observed points must not have normals near-perpendicular to
+    # the closing axis (mean |n . closing| at least ``min_antipodal``): pads closing across a flat
+    # plate lying on the table (a spatula's head, a fork's tines, a glass's foot) press on its
+    # rim and slide off. Not judged where either of those points lies on a face the camera sees
+    # nearly head-on (|n . view ray| above ``antipodal_head_on``): such a face shows its extent,
+    # not the sides the pads will meet (a bar's top seen from above). Needs the ``viewpoint``.
+    min_antipodal: float = 0.2
+    antipodal_head_on: float = 0.97
     w_top: float = 0.4
     w_antipodal: float = 0.3
     w_narrow: float = 0.3
@@ -350,12 +358,15 @@ def sample_antipodal(
     cfg: SamplerConfig = SamplerConfig(),
     gripper: GripperConfig = GripperConfig(),
     hidden=None,
+    viewpoint: np.ndarray | None = None,
 ) -> list[Grasp]:
     """Antipodal grasps on a (single-view) object cloud.
 
     ``hidden`` (optional): ``hidden(points [M, 3]) -> [M]`` metres each point lies behind the
     observed surface (:func:`runtime.grasp.pointcloud.hidden_depth`); with it, candidates
     whose enclosed part may extend unseen past either finger are dropped (``occlusion_*``).
+    ``viewpoint`` (optional): the camera's position in the points' frame; without it the
+    normals cannot be told from faces seen head-on and ``min_antipodal`` is not applied.
 
     Seeds are drawn near ``focus`` (p*) and uniformly; per seed, closing axes come from
     antipodal partners (both PCA normals inside the friction cone of the pair axis) and,
@@ -368,8 +379,9 @@ def sample_antipodal(
     ``vertical_yaws`` directions. Every candidate is pushed ``grasp_depth`` past the first
     surface, raised to clear the table, re-centred on the part it encloses, and kept only
     if it is *feasible here*: the enclosed part is between ``min_width`` and the usable
-    opening wide, and neither the open fingers (pad and the stretch back to the palm) nor
-    the palm would hit an observed point. An enclosure candidate not kept at ``grasp_depth``
+    opening wide, its outermost observed normals are not near-perpendicular to the closing
+    axis (``min_antipodal``, judged only on faces not seen head-on), and neither the open
+    fingers (pad and the stretch back to the palm) nor the palm would hit an observed point. An enclosure candidate not kept at ``grasp_depth``
     (typically: its fingertips would hit the face behind a bar) is tried again at each of
     ``fallback_depths``, kept only if the part is thin enough (<= twice that depth) that
     the closing line still passes through its middle. Score in [0, 1]: how top-down
@@ -497,7 +509,7 @@ def sample_antipodal(
         si = np.array(scene_tree.query_ball_point(pts[s], reach_scene), int)
         r_s, c_s, k_s = rots[sel], centres[sel], kinds[sel]
         res, kept = _evaluate(pts[li], normals[li], scene[si], r_s, c_s, k_s, up, cfg, gripper, cfg.grasp_depth,
-                              hidden=hidden)
+                              hidden=hidden, viewpoint=viewpoint)
         out.extend(res)
         for depth in cfg.fallback_depths:
             left = np.setdiff1d(np.nonzero(k_s == 1)[0], kept)
@@ -505,7 +517,8 @@ def sample_antipodal(
                 break
             # only while the closing line still passes through the part's middle (a thin bar)
             res, kept2 = _evaluate(pts[li], normals[li], scene[si], r_s[left], c_s[left], k_s[left], up, cfg,
-                                   gripper, depth, max_width=2 * depth + cfg.voxel_size, hidden=hidden)
+                                   gripper, depth, max_width=2 * depth + cfg.voxel_size, hidden=hidden,
+                                   viewpoint=viewpoint)
             out.extend(res)
             kept = np.concatenate([kept, left[kept2]])
     return out
@@ -529,7 +542,7 @@ def _end_hidden(centres, rots, lo, hi, x_lo, x_hi, mask, hidden, cfg: SamplerCon
 
 def _evaluate(
     pts, normals, scene, rots, centres, kinds, up, cfg: SamplerConfig, g: GripperConfig, depth: float,
-    max_width: float | None = None, hidden=None,
+    max_width: float | None = None, hidden=None, viewpoint=None,
 ) -> tuple[list[Grasp], np.ndarray]:
     """Depth, table, enclosure and collision steps for one seed's candidates; returns the
     grasps and the indices (into the inputs) of the candidates they come from."""
@@ -589,6 +602,12 @@ def _evaluate(
         ok, (np.abs((n_lo * yaxis).sum(1)) + np.abs((n_hi * yaxis).sum(1))) / 2, 0.0
     )
     keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= usable_width(g))
+    if cfg.min_antipodal > 0 and viewpoint is not None:
+        judged = np.ones(len(rots), bool)
+        for end_i, n_end in ((lo_i, n_lo), (hi_i, n_hi)):
+            ray = _unit(pts[order[rr, end_i]] - np.asarray(viewpoint, float))
+            judged &= np.abs((n_end * ray).sum(1)) <= cfg.antipodal_head_on
+        keep &= ~judged | (quality >= cfg.min_antipodal)
     if max_width is not None:
         keep &= widths <= max_width
     if hidden is not None and cfg.occlusion_samples > 0 and keep.any():
@@ -617,7 +636,8 @@ def _evaluate(
             float(widths[i]),
             float(score[i]),
             source="antipodal" if kinds[i] == 0 else "enclosure",
-            info={"depth": float(depth)} if kinds[i] == 1 else {},
+            info={"depth": float(depth), "antipodal": float(quality[i])} if kinds[i] == 1
+            else {"antipodal": float(quality[i])},
         )
         for i in range(len(rots))
     ], idx

@@ -134,8 +134,9 @@ class GraspPlanner:
             def hidden(pts, _d=depth, _c=camera, _cfg=cfg.cloud):
                 return hidden_depth(pts, _d, _c, _cfg)
 
+            eye = camera.cam_to_world[:3, 3] if camera.cam_to_world is not None else np.zeros(3)
             grasps = sample_antipodal(obj_pts, scene_pts, p_star, up, sampler, cfg.gripper,
-                                      hidden=hidden if cfg.occlusion_check else None)
+                                      hidden=hidden if cfg.occlusion_check else None, viewpoint=eye)
         elif isinstance(candidates, list) and all(isinstance(g, Grasp) for g in candidates):
             grasps, source = candidates, "given"
         else:

@@ -182,6 +182,41 @@ def test_sampler_finds_top_down_grasps_across_a_bar():
     assert all(g.width <= GripperConfig().max_width for g in wide)
 
 
+def oblique_camera(w=240, h=180, f=220.0, eye=(0.2, 0.0, 0.35), target=(0.5, 0.0, 0.0)):
+    """Looking down at the table at a slant (about 50 degrees), like the benchmark's scenes."""
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    m = np.eye(4)
+    m[:3, :3] = np.stack([x, np.cross(z, x), z], axis=1)
+    m[:3, 3] = eye
+    return Camera(w, h, f, f, (w - 1) / 2, (h - 1) / 2, m)
+
+
+def test_sampler_drops_closings_whose_contacts_face_away_from_the_closing_axis():
+    """A spatula's flat head lying on the table, seen at a slant: pads closing across it press
+    on faces whose normals are perpendicular to the closing axis (they slide off), so those
+    candidates go. Seen from straight above, a face shows its extent and not the sides the pads
+    will meet, so nothing is judged there: a bar's top-down grasps stay."""
+    cam = oblique_camera()
+    depth, mask = box_depth(cam, size=(0.05, 0.04, 0.006))
+    plate = object_cloud(depth, cam, mask=mask).points
+    focus, eye = np.array([0.5, 0.0, 0.006]), cam.cam_to_world[:3, 3]
+    loose = sample_antipodal(plate, focus=focus, viewpoint=eye, cfg=SamplerConfig(min_antipodal=0.0))
+    assert loose and min(g.info["antipodal"] for g in loose) < 0.1
+    kept = sample_antipodal(plate, focus=focus, viewpoint=eye)
+    assert all(g.info["antipodal"] >= SamplerConfig().min_antipodal for g in kept)
+    assert len(kept) < len(loose)
+    # without a viewpoint the rule cannot be applied: the same candidates as with it off
+    assert len(sample_antipodal(plate, focus=focus)) == len(loose)
+    top = overhead_camera(w=240, h=180, f=220.0)
+    bar_depth, bar_mask = box_depth(top, size=(0.14, 0.025, 0.025))
+    bar = sample_antipodal(object_cloud(bar_depth, top, mask=bar_mask).points, focus=np.array([0.5, 0.0, 0.025]),
+                           viewpoint=top.cam_to_world[:3, 3])
+    assert any(abs(g.closing[1]) > 0.95 and g.approach[2] < -0.95 for g in bar)
+
+
 class FakeKinematics:
     def __init__(self, unreachable_x=()):
         self.unreachable_x = unreachable_x
