@@ -75,6 +75,7 @@ class SamplerConfig:
     bar_yaws_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     bar_tilts_deg: tuple[float, ...] = (0.0, 25.0, 45.0)
     bar_max_slope_deg: float = 30.0
+    bar_slanted: bool = False  # also the yawed-about-the-vertical frames (:func:`bar_rotations`)
     approach_angles_deg: tuple[float, ...] = (0.0, 30.0, -30.0, 60.0, -60.0)
     focus_fraction: float = 0.7  # share of seeds drawn near p* (the rest uniformly)
     focus_radius: float = 0.03
@@ -251,13 +252,18 @@ def frames_from_axes(closing: np.ndarray, up: np.ndarray, angles: np.ndarray, fa
 
 
 def bar_rotations(
-    axis: np.ndarray, up: np.ndarray, yaws_deg, tilts_deg, max_slope_deg: float = 30.0
+    axis: np.ndarray, up: np.ndarray, yaws_deg, tilts_deg, max_slope_deg: float = 30.0, slanted: bool = False
 ) -> np.ndarray:
     """Grasp frames [K, 3, 3] across a roughly horizontal bar with long axis ``axis``: the
-    approach is horizontal and perpendicular to the bar (from both sides), turned about the
-    vertical by each yaw and tilted downwards by each tilt; the closing axis is the vertical
-    tilted with it (fingers above and below the bar). Empty if the bar is steeper than
-    ``max_slope_deg``."""
+    approach is horizontal and perpendicular to the bar (from both sides), tilted downwards
+    about the bar by each tilt, the closing axis the vertical tilted with it (fingers above
+    and below the bar); then the approach is turned towards the bar's direction by each yaw,
+    about the closing axis, so the fingers still close straight across the bar (a yaw about
+    the vertical would slant a tilted closing line along the bar, and the pads would meet
+    it obliquely and slide along it). ``slanted``: also the frames yawed about the vertical
+    (yawed and tilted, their closing line slants along the bar; under a low handle their palm
+    sits differently and sometimes clears the table where the straight ones do not). Empty if
+    the bar is steeper than ``max_slope_deg``."""
     up = _unit(np.asarray(up, float))
     a = np.asarray(axis, float)
     a_h = a - (a @ up) * up
@@ -267,13 +273,18 @@ def bar_rotations(
     out = []
     for side in (1.0, -1.0):
         h0 = side * across
-        side_dir = np.cross(up, h0)
+        along = np.cross(up, h0)  # the bar's direction, horizontal
         for yaw in np.deg2rad(np.asarray(yaws_deg, float)):
-            h = np.cos(yaw) * h0 + np.sin(yaw) * side_dir
             for tilt in np.deg2rad(np.asarray(tilts_deg, float)):
-                x = np.cos(tilt) * h - np.sin(tilt) * up
-                y = np.sin(tilt) * h + np.cos(tilt) * up
+                h = np.cos(tilt) * h0 - np.sin(tilt) * up
+                y = np.sin(tilt) * h0 + np.cos(tilt) * up
+                x = np.cos(yaw) * h + np.sin(yaw) * along
                 out.append(np.stack([x, y, np.cross(x, y)], axis=1))
+                if slanted and abs(np.sin(yaw) * np.sin(tilt)) > 1e-9:
+                    hv = np.cos(yaw) * h0 + np.sin(yaw) * along
+                    x = np.cos(tilt) * hv - np.sin(tilt) * up
+                    y = np.sin(tilt) * hv + np.cos(tilt) * up
+                    out.append(np.stack([x, y, np.cross(x, y)], axis=1))
     return np.array(out)
 
 
@@ -487,7 +498,8 @@ def sample_antipodal(
     for s in useeds:
         br = np.zeros((0, 3, 3))
         if cfg.bar_yaws_deg:
-            br = bar_rotations(long_axis[s], up, cfg.bar_yaws_deg, cfg.bar_tilts_deg, cfg.bar_max_slope_deg)
+            br = bar_rotations(long_axis[s], up, cfg.bar_yaws_deg, cfg.bar_tilts_deg, cfg.bar_max_slope_deg,
+                                   slanted=cfg.bar_slanted)
         if not len(br):
             br = world_v
         if len(br):

@@ -40,10 +40,21 @@ def test_bar_rotations_cross_the_bar_with_fingers_above_and_below():
     for r in straight:
         assert r[:, 1] @ UP == pytest.approx(1.0)  # closing vertical: fingers above and below
     tilted = [r for r in rots if r[2, 0] < -1e-6]
-    assert len(tilted) == 4 and all(r[2, 0] == pytest.approx(-np.sin(np.pi / 4)) for r in tilted)
-    # yawed approaches turn about the vertical by the yaw
-    yawed = [r for r in flat if abs(r[:, 0] @ axis) > 1e-6]
-    assert all(abs(r[:, 0] @ axis) == pytest.approx(np.sin(np.pi / 6)) for r in yawed)
+    assert len(tilted) == 4
+    assert all(r[2, 0] == pytest.approx(-np.sin(np.pi / 4) * (1.0 if abs(r[:, 0] @ axis) < 1e-9 else np.cos(np.pi / 6)))
+               for r in tilted)
+    # yawed approaches turn towards the bar by the yaw ...
+    yawed = [r for r in rots if abs(r[:, 0] @ axis) > 1e-6]
+    assert len(yawed) == 4 and all(abs(r[:, 0] @ axis) == pytest.approx(np.sin(np.pi / 6)) for r in yawed)
+    # ... and every closing axis stays straight across the bar, tilted or not
+    assert all(abs(r[:, 1] @ axis) < 1e-9 for r in rots)
+    # slanted: the frames yawed about the vertical join, only where yaw and tilt are both
+    # non-zero, and their closing line slants along the bar
+    both = bar_rotations(axis, UP, yaws_deg=(0.0, 30.0), tilts_deg=(0.0, 45.0), slanted=True)
+    assert both.shape == (2 * 2 * 2 + 2, 3, 3) and all(_orthonormal(r) for r in both)
+    slanted = [r for r in both if abs(r[:, 1] @ axis) > 1e-6]
+    assert len(slanted) == 2
+    assert all(abs(r[:, 1] @ axis) == pytest.approx(np.sin(np.pi / 4) * np.sin(np.pi / 6)) for r in slanted)
     # a steep part is no bar
     assert bar_rotations(np.array([0.0, 0.3, 1.0]), UP, (0.0,), (0.0,)).shape == (0, 3, 3)
 
