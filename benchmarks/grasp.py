@@ -179,6 +179,7 @@ def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_fail
     res = {
         "benchmark": "grasp",
         "quick": bool(args.quick),
+        "seed": int(args.seed),
         "scenes_per_category": per,
         "memory": {"clips_per_category": clips_per, "records": store.count(), "categories": store.categories(),
                    "encoder_id": store.info.encoder_id},
@@ -212,7 +213,8 @@ def markdown(r: dict) -> str:
     lines = [
         f"# Grasp benchmark{' (quick)' if r['quick'] else ''}",
         "",
-        f"{r['query']['scenes']} synthetic scenes ({r['scenes_per_category']} per category); memory of "
+        f"{r['query']['scenes']} synthetic scenes ({r['scenes_per_category']} per category, seed "
+        f"{r.get('seed', 0)}); memory of "
         f"{r['memory']['records']} records from {r['memory']['clips_per_category']} clips per seen category; "
         f"encoder `{r['backends']['encoder']}`, correspondence `{r['backends']['correspondence']}` "
         "(weight-free defaults); PyBullet Franka Panda.",

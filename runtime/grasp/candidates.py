@@ -106,9 +106,13 @@ class SamplerConfig:
     # plate lying on the table (a spatula's head, a fork's tines, a glass's foot) press on its
     # rim and slide off. Not judged where either of those points lies on a face the camera sees
     # nearly head-on (|n . view ray| above ``antipodal_head_on``): such a face shows its extent,
-    # not the sides the pads will meet (a bar's top seen from above). Needs the ``viewpoint``.
+    # not the sides the pads will meet (a bar's top seen from above). Nor where the fingertips
+    # reach ``antipodal_min_reach`` or more past either of those points along the approach: a
+    # part that tall has sides the pads will meet below the face seen (a box handle's top seen
+    # at a slant), a plate lying flat has not. Needs the ``viewpoint``.
     min_antipodal: float = 0.2
     antipodal_head_on: float = 0.97
+    antipodal_min_reach: float = 0.01
     w_top: float = 0.4
     w_antipodal: float = 0.3
     w_narrow: float = 0.3
@@ -391,7 +395,8 @@ def sample_antipodal(
     surface, raised to clear the table, re-centred on the part it encloses, and kept only
     if it is *feasible here*: the enclosed part is between ``min_width`` and the usable
     opening wide, its outermost observed normals are not near-perpendicular to the closing
-    axis (``min_antipodal``, judged only on faces not seen head-on), and neither the open
+    axis (``min_antipodal``, judged only on faces not seen head-on, on parts too low for the
+    pads to reach past the faces seen), and neither the open
     fingers (pad and the stretch back to the palm) nor the palm would hit an observed point. An enclosure candidate not kept at ``grasp_depth``
     (typically: its fingertips would hit the face behind a bar) is tried again at each of
     ``fallback_depths``, kept only if the part is thin enough (<= twice that depth) that
@@ -616,10 +621,13 @@ def _evaluate(
     keep = np.isfinite(widths) & (widths >= cfg.min_width) & (widths <= usable_width(g))
     if cfg.min_antipodal > 0 and viewpoint is not None:
         judged = np.ones(len(rots), bool)
+        xs_end = np.take_along_axis(x, order, axis=1)
+        shallow = np.ones(len(rots), bool)
         for end_i, n_end in ((lo_i, n_lo), (hi_i, n_hi)):
             ray = _unit(pts[order[rr, end_i]] - np.asarray(viewpoint, float))
             judged &= np.abs((n_end * ray).sum(1)) <= cfg.antipodal_head_on
-        keep &= ~judged | (quality >= cfg.min_antipodal)
+            shallow &= g.tip_offset - xs_end[rr, end_i] < cfg.antipodal_min_reach
+        keep &= ~(judged & shallow) | (quality >= cfg.min_antipodal)
     if max_width is not None:
         keep &= widths <= max_width
     if hidden is not None and cfg.occlusion_samples > 0 and keep.any():

@@ -309,6 +309,9 @@ class GraspScene:
         if e_pre > cfg.panda.ik_pos_tol or r_pre > cfg.panda.ik_rot_tol:
             q_pre, e_pre, r_pre = robot.ik(pre, rot)
         q_grasp, e_g, r_g = robot.ik(centre, rot, rest=q_pre)
+        if e_g > cfg.panda.ik_pos_tol or r_g > cfg.panda.ik_rot_tol:
+            # the planner checked reachability from the home pose: try that seed too
+            q_grasp, e_g, r_g = min((q_grasp, e_g, r_g), robot.ik(centre, rot), key=lambda t: t[1] + 0.1 * t[2])
         ik_error = {"pregrasp_m": round(e_pre, 5), "grasp_m": round(e_g, 5), "pregrasp_rad": round(r_pre, 4),
                     "grasp_rad": round(r_g, 4)}
         tol_p, tol_r = cfg.panda.ik_pos_tol, cfg.panda.ik_rot_tol
