@@ -89,7 +89,19 @@ def pending_journals(root: Path) -> list[tuple[Path, dict]]:
     return out
 
 
-def visible_parts(root: Path) -> list[Path]:
+def _commit_state(root: Path) -> tuple:
+    """What every commit changes: info.json (replaced, so a new inode) and the pending journals."""
+    try:
+        st = (root / META_DIR / "info.json").stat()
+        info = (st.st_ino, st.st_mtime_ns, st.st_size)
+    except OSError:
+        info = None
+    txn = root / TXN_DIR
+    names = sorted(txn.glob("*.json")) if txn.is_dir() else []
+    return info, names
+
+
+def visible_parts(root: Path, attempts: int = 20) -> list[Path]:
     """The committed part files, as a reader must see them (pending journals resolved).
 
     The commit point is the journal: once it exists every added file is complete
@@ -97,8 +109,16 @@ def visible_parts(root: Path) -> list[Path]:
     a not-yet-renamed file under its temporary name. This is exactly what
     :func:`recover` will roll forward to.
     """
-    parts = set(_all_parts(root))
-    for _, j in pending_journals(root):
+    # A writer may commit while we list: take the listing between two identical looks at the
+    # journals and at info.json (replaced by every commit before its journal goes), so the
+    # listing never holds part of a batch whose journal we did not see.
+    for _ in range(attempts):
+        before = _commit_state(root)
+        parts = set(_all_parts(root))
+        journals = pending_journals(root)
+        if _commit_state(root) == before and [p for p, _ in journals] == before[1]:
+            break
+    for _, j in journals:
         adds = [(root / tmp, root / final) for tmp, final in j.get("adds", [])]
         if all(t.exists() or f.exists() for t, f in adds):
             parts.difference_update(root / r for r in j.get("removes", []))

@@ -45,6 +45,15 @@ def run_sql(con, query: str, params: list | None = None) -> pa.Table:
         if rel is None:  # a statement without a result (SET, CREATE, ...)
             return pa.table({})
         return rel.to_arrow_table()
+    except duckdb.IOException as exc:
+        msg = str(exc).strip().splitlines()[0]
+        if "No files found" in msg or "No such file" in msg:
+            raise MissingPartError(f"SQL error: {msg}") from exc
+        raise UserError(f"SQL error: {msg}") from exc
     except duckdb.Error as exc:
         msg = str(exc).strip().splitlines()[0]
         raise UserError(f"SQL error: {msg}") from exc
+
+
+class MissingPartError(UserError):
+    """A part file the views were bound to is gone: a concurrent commit renamed it."""

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 import uuid
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -474,10 +475,19 @@ class MemoryStore:
             self._con_key = key
         return self._con
 
-    def sql(self, query: str, params: list | None = None) -> pa.Table:
-        from abc_memory.store.sql import run_sql
+    def sql(self, query: str, params: list | None = None, attempts: int = 5) -> pa.Table:
+        from abc_memory.store.sql import MissingPartError, run_sql
 
-        return run_sql(self.connect(), query, params)
+        for attempt in range(attempts):
+            try:
+                return run_sql(self.connect(), query, params)
+            except MissingPartError:
+                # a writer renamed a part of its batch (temporary -> final name) after the views
+                # were bound to the temporary name: bind again to what is committed now
+                if attempt == attempts - 1:
+                    raise
+                self._con_key = None
+                time.sleep(0.01 * (attempt + 1))
 
     def sources(self) -> pa.Table:
         return self.sql("SELECT * FROM sources ORDER BY created_at")

@@ -175,6 +175,43 @@ def test_reader_picks_up_new_commits(tmp_path):
     assert reader.count() == 6
 
 
+def test_reader_bound_mid_commit_rebinds_when_the_writer_renames(tmp_path, monkeypatch):
+    """A reader whose views were bound while a commit was between its journal and its renames
+    (so to a part's temporary name) gets the committed rows, not a missing-file error."""
+    import abc_memory.store.store as store_mod
+    from abc_memory.store.sql import MissingPartError, run_sql
+
+    writer = new_store(tmp_path / "s")
+    src = {"category": "cup", "records": 0, "events": 0, "rejected": 0, "config_hash": "c", "pipeline_version": "p"}
+    writer.append(sources=[{**src, "source_uri": "/v/a.mp4", "source_hash": "a"}])
+    reader = MemoryStore.open(tmp_path / "s")
+    assert reader.seen_sources() == {"/v/a.mp4": "a"}
+    bound = {}
+
+    def at(name):
+        if name == "after_journal":
+            reader.connect()  # views bound now: the new part is still under its temporary name
+            bound["con"] = reader._con
+            bound["parts"] = [p.name for p in reader.part_files("sources")]
+
+    monkeypatch.setattr(store_mod, "_crash_point", at)
+    writer.append(sources=[{**src, "source_uri": "/v/b.mp4", "source_hash": "b"}])
+    assert any(n.startswith(".tmp-") for n in bound["parts"])
+    # the writer has renamed it since: those views now point at a file that is gone
+    with pytest.raises(MissingPartError, match="No files found"):
+        run_sql(bound["con"], "SELECT count(*) FROM sources")
+    # the race window: the connection check passes on the stale views once
+    real_connect, calls = reader.connect, []
+
+    def stale_once():
+        calls.append(1)
+        return bound["con"] if len(calls) == 1 else real_connect()
+
+    monkeypatch.setattr(reader, "connect", stale_once)
+    assert reader.seen_sources() == {"/v/a.mp4": "a", "/v/b.mp4": "b"}
+    assert len(calls) == 2
+
+
 def test_bad_sql_is_a_user_error(tmp_path):
     store = new_store(tmp_path / "s")
     with pytest.raises(UserError, match="SQL error"):
