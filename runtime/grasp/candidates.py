@@ -99,8 +99,6 @@ class SamplerConfig:
     occlusion_samples: int = 4
     occlusion_tolerance: float = 0.01
     occlusion_max_hidden: float = 0.5
-    # score = w_top * (approach . down) + w_antipodal * (normals along the closing axis)
-    #         + w_narrow * (1 - width / usable opening): top-down, antipodal, across the part
     # The enclosed part's outermost observed points must not have normals near-perpendicular to
     # the closing axis (mean |n . closing| at least ``min_antipodal``): pads closing across a flat
     # plate lying on the table (a spatula's head, a fork's tines, a glass's foot) press on its
@@ -113,6 +111,8 @@ class SamplerConfig:
     min_antipodal: float = 0.2
     antipodal_head_on: float = 0.97
     antipodal_min_reach: float = 0.01
+    # score = w_top * (approach . down) + w_antipodal * (normals along the closing axis)
+    #         + w_narrow * (1 - width / usable opening): top-down, antipodal, across the part
     w_top: float = 0.4
     w_antipodal: float = 0.3
     w_narrow: float = 0.3
@@ -396,9 +396,9 @@ def sample_antipodal(
     if it is *feasible here*: the enclosed part is between ``min_width`` and the usable
     opening wide, its outermost observed normals are not near-perpendicular to the closing
     axis (``min_antipodal``, judged only on faces not seen head-on, on parts too low for the
-    pads to reach past the faces seen), and neither the open
-    fingers (pad and the stretch back to the palm) nor the palm would hit an observed point. An enclosure candidate not kept at ``grasp_depth``
-    (typically: its fingertips would hit the face behind a bar) is tried again at each of
+    pads to reach past the faces seen), and neither the open fingers (pad and the stretch
+    back to the palm) nor the palm would hit an observed point. An enclosure candidate not
+    kept at ``grasp_depth`` (typically: its fingertips would hit the face behind a bar) is tried again at each of
     ``fallback_depths``, kept only if the part is thin enough (<= twice that depth) that
     the closing line still passes through its middle. Score in [0, 1]: how top-down
     the approach is, how antipodal the enclosed part's normals are, and how narrow the
@@ -504,7 +504,7 @@ def sample_antipodal(
         br = np.zeros((0, 3, 3))
         if cfg.bar_yaws_deg:
             br = bar_rotations(long_axis[s], up, cfg.bar_yaws_deg, cfg.bar_tilts_deg, cfg.bar_max_slope_deg,
-                                   slanted=cfg.bar_slanted)
+                               slanted=cfg.bar_slanted)
         if not len(br):
             br = world_v
         if len(br):
