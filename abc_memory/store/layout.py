@@ -18,7 +18,10 @@ journal is the commit point: readers resolve a pending journal themselves
 (:func:`visible_parts`) and see the whole batch, and the next writer rolls it
 forward (:func:`recover`). A writer killed before the journal leaves only
 hidden temporary files, which the next writer deletes. So a store shows all of a
-batch or none of it, whenever its writer dies.
+batch or none of it, whenever its writer dies. A reader racing a live commit takes
+its listing between two identical looks at the journals and ``info.json``; a part it
+resolved to a temporary name may be renamed before it reads it, and
+:meth:`MemoryStore.sql` then binds its views again and retries.
 """
 
 from __future__ import annotations
