@@ -59,6 +59,30 @@ def test_execute_lifts_by_the_handle_and_records(planned, tmp_path):
     assert frame.shape == (120, 160, 3) and frame.std() > 5
 
 
+def test_grasp_ik_falls_back_to_the_planners_home_seed(planned):
+    """The planner checks reachability by IK from the home pose; execution seeds the grasp IK
+    from the pre-grasp solution first and, if that lands on a bad branch, tries home too."""
+    spec, sc, plan = planned
+    centre = np.asarray(plan.grasp.translation, float)
+    with GraspScene(FAST) as world:
+        world.add_object(spawn_tool(spec))
+        real_ik = world.robot.ik
+        seeds = []
+
+        def ik(position, rotation_panda, rest=None):
+            q, perr, rerr = real_ik(position, rotation_panda, rest=rest)
+            if np.allclose(position, centre):
+                seeds.append(rest is None)
+                if len(seeds) == 1:  # the pre-grasp seed converges to a pose off the target
+                    return q, 1.0, 1.0
+            return q, perr, rerr
+
+        world.robot.ik = ik
+        res = world.execute(plan.grasp)
+    assert seeds[:2] == [False, True]  # then the approach's own IK steps
+    assert res.executed and res.lift_success, res.to_json()
+
+
 def test_deterministic_and_head_grasp_misses_the_affordance(planned):
     spec, sc, plan = planned
     outs = []
