@@ -8,4 +8,4 @@ DuckDB views, retrieval) live here; the robot side lives in ``runtime``.
 __version__ = "0.1.0"
 
 # Bumped whenever the memory a build produces for the same inputs changes.
-PIPELINE_VERSION = "abc-pipeline-1"
+PIPELINE_VERSION = "abc-pipeline-2"  # 2: per-event random draws seeded by what the event sees

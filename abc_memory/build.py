@@ -23,11 +23,10 @@ each synthetic clip's ``gt.json``.
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 import time
 from collections import Counter
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -35,7 +34,9 @@ import numpy as np
 
 from abc_memory import PIPELINE_VERSION
 from abc_memory.contact.config import BuildConfig, config_hash
+from abc_memory.contact.events import find_events
 from abc_memory.errors import InputError, UserError
+from abc_memory.sources import is_media_file
 
 __all__ = [
     "BuildConfig",
@@ -52,10 +53,14 @@ __all__ = [
 
 # In the order an event meets them: F_c and the chain come first, because the contact region at F_j
 # uses the object's unoccluded extent seen at F_c (SkinConfig.amodal_object_box).
-STAGES = ("decode", "detections", "events", "clear_frame", "homography", "contact_points", "crop")
+STAGES = ("decode", "detections", "events", "labels", "clear_frame", "homography", "contact_points", "crop")
+#: reject reasons that cost a source all its events (the others cost one event, or nothing)
+WHOLE_SOURCE_REASONS = ("unreadable_source", "detections_missing", "unreadable_detections",
+                        "detections_beyond_clip")
+#: the sources-table category of a source labelled per event (no category name contains parentheses)
+ANNOTATED = "(annotations)"
 DETECTORS = ("builtin", "jsonl", "hoa")
 MEDIA_NAMES = ("video.mp4", "frames", "video.mcap")  # in a synthetic clip folder, in order of preference
-_VIDEO_SUFFIXES = (".mp4", ".m4v", ".avi", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv", ".flv", ".ts")
 
 
 # ----------------------------------------------------------------------------- results
@@ -74,20 +79,27 @@ class ClipResult:
     config_hash: str = ""
     frames: int = 0
     timings: dict[str, float] = field(default_factory=dict)
+    labels_hash: str = ""  # per-event labels: what they depend on (empty: one category for the source)
+    #: records and rejects of the whole source, batches handed to ``on_batch`` included
+    n_records: int = 0
+    n_rejected: int = 0
+    #: what reading cost (``sources.windows.ReadStats``: frames decoded, skipped, seeks ...)
+    read: dict = field(default_factory=dict)
 
     def source_entry(self) -> dict:
-        """The row for the store's sources table."""
+        """The row for the store's sources table (counts cover every batch of the source)."""
         return {
             "source_uri": self.source_uri,
             "source_hash": self.source_hash,
             "category": self.category,
-            "records": len(self.records),
+            "records": max(self.n_records, len(self.records)),
             "events": self.events_found,
-            "rejected": len(self.rejects),
+            "rejected": max(self.n_rejected, len(self.rejects)),
             "config_hash": self.config_hash,
             "pipeline_version": PIPELINE_VERSION,
             "detector": self.detector,
             "encoder_id": self.encoder_id,
+            "labels_hash": self.labels_hash,
         }
 
 
@@ -104,6 +116,9 @@ class BuildSummary:
     duplicates: int = 0  # records the store already had
     rejected: int = 0  # reject rows
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
+    frames: int = 0  # frames the sources hold
+    frames_decoded: int = 0  # frames decoded for the events' windows
+    resumed: int = 0  # sources whose interrupted build was carried on
     store: str = ""
     encoder_id: str = ""
     seconds: float = 0.0
@@ -115,6 +130,8 @@ class BuildSummary:
         lines = [
             f"clips: {self.clips} built, {self.clips_skipped} already in the store, "
             f"{self.clips_rejected} rejected whole",
+            f"frames: {self.frames} in the sources, {self.frames_decoded} decoded for the events"
+            + (f"; {self.resumed} interrupted build(s) resumed" if self.resumed else ""),
             f"events: {self.events}; accepted: {self.accepted} "
             f"(new {self.added}, already stored {self.duplicates}); "
             f"rejected: {self.rejected}",
@@ -197,7 +214,7 @@ def resolve_sources(paths: Iterable[str | Path]) -> list[SourceSpec]:
                 add(clip_spec(c))
             elif c.is_dir():
                 walk(c)
-            elif c.suffix.lower() in _VIDEO_SUFFIXES + (".mcap",):
+            elif is_media_file(c):
                 add(clip_spec(c))
 
     for raw in paths:
@@ -303,26 +320,6 @@ def detections_for(spec: SourceSpec, detector: str, detections: str | Path | Non
     return cands[0]
 
 
-def _load_detections(detector: str, path: Path | None, frames: list[np.ndarray], spec: SourceSpec,
-                     builtin_config=None):
-    from abc_memory import detections as D
-
-    h, w = frames[0].shape[:2]
-    if detector == "builtin":
-        from abc_memory.detections.builtin import BuiltinDetector
-
-        det = BuiltinDetector(builtin_config) if builtin_config is not None else BuiltinDetector()
-        return det.detect(frames)
-    if path is None:
-        raise InputError(f"detector {detector!r} needs a detections file (--detections PATH)")
-    if not path.exists():
-        raise InputError(f"{path}: no such detections file")
-    video_id = None
-    if detector == "hoa" and spec.clip_dir is not None and path.parent == spec.clip_dir:
-        video_id = _clip_id(spec)  # a synthetic clip's detections.pkl holds its clip id, not "detections"
-    return D.load_detections(detector, path, w, h, video_id=video_id)
-
-
 def _clip_id(spec: SourceSpec) -> str:
     try:
         return str(json.loads((spec.clip_dir / "gt.json").read_text())["clip_id"])
@@ -339,30 +336,7 @@ def detector_id(detector: str) -> str:
         return detector
 
 
-# ----------------------------------------------------------------------------- one clip
-def _event_rng(seed: int, source_hash: str, frame: int, side: str) -> np.random.Generator:
-    """Per-event generator: depends on the seed and the event only, not on the other events."""
-    digest = hashlib.sha256(f"{seed}\0{source_hash}\0{frame}\0{side}".encode()).digest()
-    return np.random.default_rng(int.from_bytes(digest[:8], "little"))
-
-
-def _decode(path: Path):
-    """(uri, content hash, frames or None, FrameSourceError or None); InputError if it cannot be opened."""
-    from abc_memory.sources import FrameSourceError, open_source
-
-    src = open_source(path)
-    try:
-        frames = []
-        try:
-            for _, _, bgr in src:
-                frames.append(bgr)
-        except FrameSourceError as exc:
-            return src.uri, _safe_hash(src, path), None, exc
-        return src.uri, _safe_hash(src, path), frames, None
-    finally:
-        src.close()
-
-
+# ----------------------------------------------------------------------------- one source
 def _safe_hash(src, path: Path) -> str:
     try:
         return src.content_hash()
@@ -395,173 +369,399 @@ def _file_hash(path: Path) -> str:
     return ""
 
 
+def _frame_size(src) -> tuple[int, int]:
+    """(width, height) of a source's frames: from the container, else from its first frame that decodes."""
+    from abc_memory.sources import FrameSourceError
+
+    if src.width and src.height:
+        return int(src.width), int(src.height)
+    last = None
+    for index in src.indices()[:8].tolist():
+        try:
+            img = src.read(index)
+            return int(img.shape[1]), int(img.shape[0])
+        except FrameSourceError as exc:
+            last = exc
+    raise InputError(f"{src.uri}: none of the first frames decodes, so the frame size is unknown: {last}")
+
+
+@dataclass
+class Batch:
+    """Records and rejects of consecutive events of one source, handed over before the source ends."""
+
+    records: list[dict]
+    rejects: list[dict]
+    upto_frame: int  # every event with F_j < upto_frame is in this batch or an earlier one
+    events_done: int  # events processed so far (all batches, this one included)
+
+
+def _is_numbered_files(src) -> bool:
+    from abc_memory.sources.folder import NumberedFramesSource
+
+    return isinstance(src, NumberedFramesSource)
+
+
 def build_clip(
     path: str | Path | SourceSpec,
-    category: str,
+    category: str | None = None,
     *,
+    labels=None,
     detector: str = "builtin",
     detections_path: str | Path | None = None,
     encoder=None,
     config: BuildConfig = BuildConfig(),
     builtin_config=None,
+    on_batch: Callable[[Batch], None] | None = None,
+    batch_events: int = 64,
+    resume_from: int = 0,
+    progress: Callable[[str, int, int], None] | None = None,
+    source_hash: str | None = None,
 ) -> ClipResult:
-    """Extract the memory records of one clip. Writes nothing; bad data gives rejects, not exceptions.
+    """Extract the memory records of one source, of any length. Writes nothing; bad data gives rejects.
 
-    ``detector``: ``"builtin"`` runs the built-in detector on the decoded frames;
-    ``"jsonl"``/``"hoa"`` read ``detections_path`` (default: the synthetic clip
-    folder's ``detections.jsonl``/``detections.pkl``). ``encoder``: an encoder
-    object (default: ``get_encoder("default")``). A clip damaged part-way is rejected
-    whole (``decode_error`` with the first bad frame): a memory from half a clip would
-    depend on where the damage happens to be.
+    The category is ``category`` (the whole source) or, per contact event, ``labels``
+    (a :class:`~abc_memory.labels.VideoLabels`: the annotated segment containing F_j).
+    ``detector``: ``"builtin"`` runs the built-in detector in one streaming pass;
+    ``"jsonl"``/``"hoa"`` read ``detections_path`` (default: the synthetic clip folder's
+    ``detections.jsonl``/``detections.pkl``) as a stream and index it. ``encoder``: an
+    encoder object (default: ``get_encoder("default")``).
+
+    Memory stays bounded whatever the length: the events are found from the
+    detections first, then only their windows are decoded (:mod:`abc_memory.sources.windows`),
+    and with ``on_batch`` records leave every ``batch_events`` events (at a change of
+    F_j) instead of piling up; the last batch stays in the result. ``resume_from``
+    skips events with F_j below it (committed by an earlier, interrupted build).
+    ``progress(stage, done, total)`` reports ``detect`` (frames) and ``events``.
+
+    Damage is local: a video that stops decoding at frame t keeps the events whose
+    frames come before t, and each later event is rejected (``decode_error``, frame
+    t); a frame file that is missing or corrupt costs only the events that need it.
+    A memory depends on its event's window only, so the damage elsewhere cannot
+    change it (a clip is no longer rejected whole for damage outside its events).
     """
-    from abc_memory.contact.clear_frame import choose_clear_frame
-    from abc_memory.contact.events import find_events
-    from abc_memory.contact.homography import FeatureCache, amodal_box, apply_homography, chain_homography
-    from abc_memory.contact.postprocess import encode_crop, postprocess
-    from abc_memory.contact.skin import contact_points, intersect
+    from abc_memory.contact.extract import event_window, extract_event
+    from abc_memory.contact.homography import FeatureCache
+    from abc_memory.sources import open_source
+    from abc_memory.sources.windows import WindowReader
 
     if detector not in DETECTORS:
         raise UserError(f"unknown detector {detector!r}; choose one of {', '.join(DETECTORS)}")
+    if (category is None) == (labels is None):
+        raise UserError("give a category for the whole source or per-event labels (annotations), not both")
     if encoder is None:
         from abc_memory.encoders import get_encoder
 
         encoder = get_encoder("default")
     spec = path if isinstance(path, SourceSpec) else clip_spec(path)
-    category = category.strip().lower()
-    chash = config_hash(config)
-    det_id = detector_id(detector)
+    src_category = category.strip().lower() if category is not None else ANNOTATED
     t0 = time.perf_counter()
-    timings: dict[str, float] = {}
+    res = ClipResult([], [], str(spec.path), "", src_category, 0, detector_id(detector), encoder.id,
+                     config_hash(config), labels_hash=labels.hash() if labels is not None else "")
 
-    def result(uri, shash, records, rejects, events=0, n_frames=0) -> ClipResult:
-        timings["total"] = time.perf_counter() - t0
-        return ClipResult(records, rejects, str(uri), shash, category, events, det_id, encoder.id, chash,
-                          n_frames, timings)
+    def reject(stage, reason, frame=None, detail="", cat=None) -> None:
+        res.rejects.append(_reject(res.source_uri, res.source_hash, cat or src_category, stage, reason, frame,
+                                   detail))
 
-    # --- decode
-    uri = str(spec.path)
+    def finish() -> ClipResult:
+        res.timings["total"] = time.perf_counter() - t0
+        res.n_records += len(res.records)
+        res.n_rejected += len(res.rejects)
+        return res
+
+    # --- open (nothing is decoded yet)
     try:
-        uri, shash, frames, err = _decode(spec.path)
+        src = open_source(spec.path)
     except UserError as exc:
-        shash = _file_hash(spec.path)  # what there is of it, so the reject names the bytes it saw
-        return result(uri, shash, [], [_reject(uri, shash, category, "decode", "unreadable_source", None, str(exc))])
-    if err is not None:
-        rej = _reject(uri, shash, category, "decode", "decode_error", err.frame, str(err))
-        return result(uri, shash, [], [rej])
-    if not frames:
-        return result(uri, shash, [], [_reject(uri, shash, category, "decode", "no_frames", None, f"{uri}: no frames")])
-    timings["decode"] = time.perf_counter() - t0
+        res.source_hash = source_hash or _file_hash(spec.path)  # what there is of it: the reject names those bytes
+        reject("decode", "unreadable_source", None, str(exc))
+        return finish()
+    with src:
+        res.source_uri = src.uri
+        res.source_hash = source_hash or _safe_hash(src, spec.path)
+        res.frames = len(src)
+        damage_text = getattr(src, "damage", None)  # MCAP / tar: why the index stops early
 
-    # --- detections
-    t1 = time.perf_counter()
-    det_path = detections_for(spec, detector, detections_path)
-    try:
-        dets = _load_detections(detector, Path(det_path) if det_path else None, frames, spec, builtin_config)
-    except (UserError, ValueError, OSError) as exc:
-        missing = det_path is None or not Path(det_path).exists()
-        reason = "detections_missing" if missing else "unreadable_detections"
-        return result(uri, shash, [], [_reject(uri, shash, category, "detections", reason, None, str(exc))],
-                      n_frames=len(frames))
-    beyond = [f for f in dets if f >= len(frames)]
-    if beyond:
-        rej = _reject(uri, shash, category, "detections", "detections_beyond_clip", min(beyond),
-                      f"{det_path or detector}: detections for frame {max(beyond)} but the clip has "
-                      f"{len(frames)} frames (wrong detections file for this clip?)")
-        return result(uri, shash, [], [rej], n_frames=len(frames))
-    timings["detections"] = time.perf_counter() - t1
+        # --- detections and contact events
+        t1 = time.perf_counter()
+        if detector == "builtin":
+            from abc_memory.detections.builtin import BuiltinDetector
+            from abc_memory.detections.builtin_stream import detect_stream
 
-    # --- events
-    t2 = time.perf_counter()
-    events = find_events(dets, config.events)
-    if not events:
-        rej = _reject(uri, shash, category, "events", "no_contact_events", None,
-                      "no hand in portable/stationary contact with a matched object for "
-                      f"{config.events.min_run_frames}+ frames")
-        return result(uri, shash, [], [rej], n_frames=len(frames))
+            det = BuiltinDetector(builtin_config) if builtin_config is not None else BuiltinDetector()
+            stream = detect_stream(det, src, config.events,
+                                   lambda fj: (max(0, fj - config.clear_frame.window_before),
+                                               fj + config.clear_frame.window_after),
+                                   progress=(lambda d, n, e: progress("detect", d, n)) if progress else None)
+            track, events = stream.track, stream.events
+            res.read["frames_decoded_detector"] = stream.frames_decoded
+            if stream.damage is not None and resume_from == 0:
+                reject("decode", "decode_error", stream.damage.frame,
+                       f"{stream.damage}; the built-in detector stopped there (events after it are not found)")
+        else:
+            det_path = detections_for(spec, detector, detections_path)
+            if det_path is None or not Path(det_path).exists():
+                what = det_path or f"--detections for {detector}"
+                reject("detections", "detections_missing", None, f"{what}: no such detections file")
+                return finish()
+            try:
+                width, height = _frame_size(src)
+                video_id = None
+                if detector == "hoa" and spec.clip_dir is not None and Path(det_path).parent == spec.clip_dir:
+                    video_id = _clip_id(spec)  # a synthetic clip's detections.pkl holds its clip id
+                from abc_memory.detections.track import open_track
 
-    hand_boxes = {f: [tuple(hd.box) for hd in d.hands] for f, d in dets.items()}
-    cache = FeatureCache(config.homography)
-    pending = []  # (event, cf, chain, affordance)
-    rejects: list[dict] = []
-    for ev in events:
-        fj = ev.frame_contact
-        rng = _event_rng(config.seed, shash, fj, ev.side)
-        cf = choose_clear_frame(frames, dets, fj, ev.first.object_box, config.clear_frame,
-                                contact_box=intersect(ev.first.hand_box, ev.first.object_box),
-                                skin=config.skin if config.clear_frame.skin_occlusion else None,
-                                contact_run=(ev.start_frame, ev.end_frame))
-        if cf.frame is None:
-            rejects.append(_reject(uri, shash, category, "clear_frame", cf.reason, fj, cf.detail))
-            continue
-        chain = chain_homography(frames, hand_boxes, fj, cf.frame, config.homography, cache)
-        if chain.H is None:
-            rejects.append(_reject(uri, shash, category, "homography", chain.reason, chain.frame,
-                                   f"F_j={fj} -> F_c={cf.frame}: {chain.detail}"))
-            continue
-        region_box = ev.first.object_box
-        if config.skin.amodal_object_box:
-            region_box = amodal_box(region_box, cf.object_box, chain.H)
-        cp = contact_points(frames[fj], ev.first.hand_box, region_box, config.skin, rng)
-        if cp.points is None:
-            rejects.append(_reject(uri, shash, category, "contact_points", cp.reason, fj, cp.detail))
-            continue
-        mapped = apply_homography(chain.H, cp.points)
-        aff = postprocess(mapped, frames[cf.frame], cf.object_box, config.postprocess, rng)
-        if aff.reason:
-            rejects.append(_reject(uri, shash, category, "crop", aff.reason, cf.frame, aff.detail))
-            continue
-        pending.append((ev, cf, chain, aff))
-    timings["extract"] = time.perf_counter() - t2
+                track = open_track(detector, Path(det_path), width, height, video_id=video_id)
+                events = find_events(track.scan(), config.events)
+            except (UserError, ValueError, OSError) as exc:
+                reject("detections", "unreadable_detections", None, str(exc))
+                return finish()
+            named = track.frames
+            if _is_numbered_files(src):
+                lacking = named[~np.isin(named, src.indices())]
+                if len(lacking) and resume_from == 0:
+                    reject("detections", "frames_missing", int(lacking[0]),
+                           f"{det_path}: {len(lacking)} of the {len(named)} frames it names are not in {src.uri} "
+                           f"(frames {int(lacking[0])}..{int(lacking[-1])}; the source holds {len(src)}: "
+                           f"{int(src.indices()[0])}..{int(src.indices()[-1])}); events there are rejected")
+            elif len(named) and int(named[-1]) >= src.end and damage_text is None:
+                reject("detections", "detections_beyond_clip", int(named[named >= src.end][0]),
+                       f"{det_path}: detections for frame {int(named[-1])} but the source has {src.end} frames "
+                       "(wrong detections file for this source?)")
+                return finish()
+        res.timings["detections"] = time.perf_counter() - t1
+        res.events_found = len(events)
+        if not events:
+            if resume_from == 0:
+                reject("events", "no_contact_events", None,
+                       "no hand in portable/stationary contact with a matched object for "
+                       f"{config.events.min_run_frames}+ frames")
+            return finish()
 
-    # --- embed and make records
-    t3 = time.perf_counter()
-    records: list[dict] = []
-    if pending:
-        from abc_memory.store.schema import make_record
+        # --- labels, then the events' windows in file order
+        todo = []
+        for ev in events:
+            if ev.frame_contact < resume_from:
+                continue
+            if labels is None:
+                todo.append((ev, src_category))
+                continue
+            decision = labels.label(ev.frame_contact)
+            if decision.category is None:
+                reject("labels", decision.reason, ev.frame_contact, decision.detail)
+            else:
+                todo.append((ev, decision.category))
+        todo.sort(key=lambda ec: (event_window(ec[0], config)[0], ec[0].frame_contact, ec[0].side))
+        t2 = time.perf_counter()
+        reader = WindowReader(src)
+        cache = FeatureCache(config.homography)
+        pending: list[tuple] = []
+        embed_s, since_batch = 0.0, 0
+        done_before = sum(1 for ev in events if ev.frame_contact < resume_from)
+        for k, (ev, cat) in enumerate(todo):
+            fj = ev.frame_contact
+            lo, hi = event_window(ev, config)
+            win = reader.window(lo, hi)
+            cache.drop_before(lo)
+            if fj in win.failed:
+                err = win.failed[fj]
+                reject("decode", "decode_error", err.frame if err.frame is not None else fj,
+                       f"event at F_j={fj}: {err}", cat)
+            elif fj >= src.end and damage_text:
+                reject("decode", "decode_error", src.end, f"event at F_j={fj}: {src.uri} {damage_text}", cat)
+            else:
+                out = extract_event(ev, win, track, config, cache)
+                if out.ok:
+                    pending.append((out, cat))
+                else:
+                    reject(*out.reject, cat=cat)
+            nxt = todo[k + 1][0].frame_contact if k + 1 < len(todo) else None
+            if progress is not None:
+                progress("events", done_before + k + 1, len(events))
+            since_batch += 1
+            if on_batch is not None and nxt is not None and nxt != fj and since_batch >= max(1, batch_events):
+                since_batch = 0
+                te = time.perf_counter()
+                res.records.extend(_make_records(pending, res, encoder, config))
+                embed_s += time.perf_counter() - te
+                pending = []
+                batch = Batch(res.records, res.rejects, nxt, done_before + k + 1)
+                on_batch(batch)
+                res.n_records += len(res.records)
+                res.n_rejected += len(res.rejects)
+                res.records, res.rejects = [], []
+        te = time.perf_counter()
+        res.records.extend(_make_records(pending, res, encoder, config))
+        embed_s += time.perf_counter() - te
+        reader.release()
+        res.read.update(reader.stats.to_json())
+        if reader.damaged_from is not None:
+            res.read["damaged_from"] = reader.damaged_from
+        res.timings["decode"] = reader.stats.seconds
+        res.timings["extract"] = time.perf_counter() - t2 - embed_s - reader.stats.seconds
+        res.timings["embed"] = embed_s
+    return finish()
 
-        crops_rgb = [np.ascontiguousarray(a.crop_bgr[:, :, ::-1]) for _, _, _, a in pending]
-        emb = np.asarray(encoder.encode(crops_rgb), np.float32)
-        for (ev, cf, chain, aff), e in zip(pending, emb):
-            crop_bytes = encode_crop(aff.crop_bgr, config.postprocess)
-            records.append(
-                make_record(
-                    category=category,
-                    crop=crop_bytes,
-                    crop_format=config.postprocess.crop_format,
-                    crop_size=(aff.crop_bgr.shape[1], aff.crop_bgr.shape[0]),
-                    crop_box=aff.crop_box,
-                    contact_points=aff.points,
-                    contact_mean=aff.mean,
-                    source_uri=uri,
-                    source_hash=shash,
-                    frame_contact=ev.frame_contact,
-                    frame_clear=cf.frame,
-                    hand_side=ev.side,
-                    contact_state=ev.first.state,
-                    blur_score=cf.blur_score,
-                    homography_inliers=chain.min_inliers,
-                    reprojection_error=chain.max_error,
-                    detector=det_id,
-                    embedding=e,
-                    encoder_id=encoder.id,
-                    config_hash=chash,
-                )
+
+def _make_records(pending: list[tuple], res: ClipResult, encoder, config: BuildConfig) -> list[dict]:
+    """Embed the crops of finished events (one encoder batch) and make their records."""
+    if not pending:
+        return []
+    from abc_memory.contact.postprocess import encode_crop
+    from abc_memory.store.schema import make_record
+
+    crops_rgb = [np.ascontiguousarray(out.affordance.crop_bgr[:, :, ::-1]) for out, _ in pending]
+    emb = np.asarray(encoder.encode(crops_rgb), np.float32)
+    records = []
+    for (out, cat), e in zip(pending, emb):
+        ev, cf, chain, aff = out.event, out.clear, out.chain, out.affordance
+        records.append(
+            make_record(
+                category=cat,
+                crop=encode_crop(aff.crop_bgr, config.postprocess),
+                crop_format=config.postprocess.crop_format,
+                crop_size=(aff.crop_bgr.shape[1], aff.crop_bgr.shape[0]),
+                crop_box=aff.crop_box,
+                contact_points=aff.points,
+                contact_mean=aff.mean,
+                source_uri=res.source_uri,
+                source_hash=res.source_hash,
+                frame_contact=ev.frame_contact,
+                frame_clear=cf.frame,
+                hand_side=ev.side,
+                contact_state=ev.first.state,
+                blur_score=cf.blur_score,
+                homography_inliers=chain.min_inliers,
+                reprojection_error=chain.max_error,
+                detector=res.detector,
+                embedding=e,
+                encoder_id=encoder.id,
+                config_hash=res.config_hash,
             )
-    timings["embed"] = time.perf_counter() - t3
-    return result(uri, shash, records, rejects, len(events), len(frames))
+        )
+    return records
 
 
 def commit_clip(store, result: ClipResult):
-    """Append one clip's records, rejects and source row to ``store`` in one transaction."""
+    """Append one source's records, rejects and source row to ``store`` in one transaction."""
     return store.append(result.records, rejects=result.rejects, sources=[result.source_entry()])
 
 
-# ----------------------------------------------------------------------------- many clips
-def _built_keys(store, detector: str) -> set[tuple[str, str, str]]:
-    """(uri, content hash, config hash) of the sources this detector already built into the store."""
-    t = store.sql("SELECT DISTINCT source_uri, source_hash, config_hash FROM sources WHERE detector = ?",
-                  [detector_id(detector)])
-    return set(zip(t.column(0).to_pylist(), t.column(1).to_pylist(), t.column(2).to_pylist()))
+# ----------------------------------------------------------------------------- into a store, in batches
+def resume_point(store, *, source_hash: str, config_hash: str, detector: str, encoder_id: str,
+                 labels_hash: str = "") -> dict | None:
+    """The latest committed batch of an unfinished build of this exact source and setup, or None."""
+    t = store.sql(
+        "SELECT upto_frame, events_done, events, records, rejected FROM progress WHERE source_hash = ? "
+        "AND config_hash = ? AND detector = ? AND encoder_id = ? AND labels_hash = ? AND pipeline_version = ? "
+        "ORDER BY upto_frame DESC, created_at DESC LIMIT 1",
+        [source_hash, config_hash, detector_id(detector), encoder_id, labels_hash or "", PIPELINE_VERSION],
+    ).to_pylist()
+    return t[0] if t else None
+
+
+def build_into_store(
+    store,
+    spec: SourceSpec,
+    category: str | None = None,
+    *,
+    labels=None,
+    detector: str = "builtin",
+    detections_path: str | Path | None = None,
+    encoder=None,
+    config: BuildConfig = BuildConfig(),
+    builtin_config=None,
+    batch_events: int = 64,
+    rebuild: bool = False,
+    source_hash: str | None = None,
+    progress: Callable[[str, int, int], None] | None = None,
+) -> tuple[ClipResult, dict]:
+    """Build one source into ``store``, committing every ``batch_events`` events, and resume a killed build.
+
+    Each batch is one transaction (its records, rejects and a ``progress`` row); the
+    last one adds the ``sources`` row that marks the source built. A build killed
+    in between leaves whole batches; the next call with the same source, config,
+    detector, encoder and labels starts after the last committed F_j (``rebuild``
+    starts over; records are deduplicated by id either way). Returns the result and
+    the totals of what the store took (``added``, ``skipped``).
+    """
+    if encoder is None:
+        from abc_memory.encoders import get_encoder
+
+        encoder = get_encoder("default")
+    shash = source_hash or _identity(spec.path)[1]
+    lhash = labels.hash() if labels is not None else ""
+    chash = config_hash(config)
+    prior = None if rebuild else resume_point(store, source_hash=shash, config_hash=chash, detector=detector,
+                                              encoder_id=encoder.id, labels_hash=lhash)
+    totals = {"added": 0, "skipped": 0, "batches": 0, "resumed_from": int(prior["upto_frame"]) if prior else 0}
+    base = {"records": int(prior["records"]) if prior else 0, "rejected": int(prior["rejected"]) if prior else 0}
+
+    def on_batch(b: Batch) -> None:
+        row = {"source_uri": res_uri[0] or str(spec.path), "source_hash": shash, "category": cat_label,
+               "config_hash": chash, "pipeline_version": PIPELINE_VERSION, "detector": detector_id(detector),
+               "encoder_id": encoder.id, "labels_hash": lhash, "upto_frame": int(b.upto_frame),
+               "events_done": int(b.events_done), "events": int(events_total[0]),
+               "records": base["records"] + done_counts[0] + len(b.records),
+               "rejected": base["rejected"] + done_counts[1] + len(b.rejects)}
+        app = store.append(b.records, rejects=b.rejects, progress=[row])
+        done_counts[0] += len(b.records)
+        done_counts[1] += len(b.rejects)
+        totals["added"] += app.added
+        totals["skipped"] += app.skipped
+        totals["batches"] += 1
+
+    res_uri, events_total, done_counts = [None], [0], [0, 0]
+    cat_label = category.strip().lower() if category is not None else ANNOTATED
+
+    def tracking_progress(stage, done, total):
+        if stage == "events":
+            events_total[0] = total
+        if progress is not None:
+            progress(stage, done, total)
+
+    res = build_clip(spec, category, labels=labels, detector=detector, detections_path=detections_path,
+                     encoder=encoder, config=config, builtin_config=builtin_config, on_batch=on_batch,
+                     batch_events=batch_events, resume_from=totals["resumed_from"], progress=tracking_progress,
+                     source_hash=shash)
+    res_uri[0] = res.source_uri
+    res.n_records += base["records"]
+    res.n_rejected += base["rejected"]
+    app = store.append(res.records, rejects=res.rejects, sources=[res.source_entry()])
+    totals["added"] += app.added
+    totals["skipped"] += app.skipped
+    totals["batches"] += 1
+    return res, totals
+
+
+# ----------------------------------------------------------------------------- many sources
+def _built_keys(store, detector: str) -> set[tuple[str, str, str, str]]:
+    """(uri, content hash, config hash, labels hash) of the sources this detector already built."""
+    t = store.sql("SELECT DISTINCT source_uri, source_hash, config_hash, coalesce(labels_hash, '') FROM sources "
+                  "WHERE detector = ?", [detector_id(detector)])
+    return set(zip(*(t.column(i).to_pylist() for i in range(4))))
+
+
+def open_annotations(annotations: str | Path, *, nouns: str | None = None, noun_classes: str | Path | None = None,
+                     video_column: str | None = None):
+    """An annotations file as ``--annotations`` / ``--nouns`` / ``--noun-classes`` give it."""
+    from abc_memory.labels import load_annotations, parse_nouns
+
+    return load_annotations(annotations, kept=parse_nouns(nouns), noun_classes=noun_classes,
+                            video_column=video_column)
+
+
+def labels_for(annotations, spec: SourceSpec):
+    """The per-event labels of one source from an :class:`~abc_memory.labels.Annotations` (UserError if none)."""
+    from abc_memory.labels import source_names
+
+    clip_id = _clip_id(spec) if spec.clip_dir is not None else None
+    return annotations.for_source(source_names(spec.path, clip_id), str(spec.path))
+
+
+def source_names_of(spec: SourceSpec) -> list[str]:
+    from abc_memory.labels import source_names
+
+    return source_names(spec.path, _clip_id(spec) if spec.clip_dir is not None else None)
 
 
 def build(
@@ -570,6 +770,7 @@ def build(
     *,
     category: str | None = None,
     labels: str | Path | dict | None = None,
+    annotations=None,
     detector: str = "builtin",
     detections: str | Path | None = None,
     encoder: str = "default",
@@ -577,23 +778,34 @@ def build(
     config: BuildConfig = BuildConfig(),
     progress: bool = True,
     rebuild: bool = False,
+    batch_events: int = 64,
 ) -> BuildSummary:
     """Build every source into the store at ``store_root`` (created if missing) and summarise.
 
-    A source already built with the same content hash and config is skipped
-    (``rebuild=True`` builds it again; records are still deduplicated by id).
+    The category comes from ``category`` (every source), ``labels`` (a file or dict
+    ``path -> category``, or ``"auto"``) or ``annotations`` (an
+    :class:`~abc_memory.labels.Annotations`: per contact event). A source already
+    built with the same content hash, config and labels is skipped (``rebuild=True``
+    builds it again; records are still deduplicated by id); one whose build was
+    interrupted resumes after its last committed batch.
     """
     from abc_memory.encoders import get_encoder
     from abc_memory.store import MemoryStore
 
     if detector not in DETECTORS:
         raise UserError(f"unknown detector {detector!r}; choose one of {', '.join(DETECTORS)}")
-    if category and labels:
-        raise UserError("give either a category or a labels file, not both")
+    if sum(x is not None and x != "" for x in (category, labels, annotations)) > 1:
+        raise UserError("give one of a category, a labels file or an annotations file")
     specs = resolve_sources(sources)
     if isinstance(labels, (str, Path)) and str(labels) != "auto":
         labels = load_labels(labels)
-    cats = [category_for(s, category, labels) for s in specs]  # fail early, before any work
+    if annotations is not None:  # fail early, before any work: every source needs its segments
+        annotations.check_known([source_names_of(s) for s in specs])
+        per_event = [labels_for(annotations, s) for s in specs]
+        cats = [None] * len(specs)
+    else:
+        per_event = [None] * len(specs)
+        cats = [category_for(s, category, labels) for s in specs]
     if detections is not None and len(specs) > 1 and not Path(detections).is_dir():
         raise UserError(f"{detections}: one detections file for {len(specs)} sources; give a folder instead")
     if detector != "builtin" and detections is None:
@@ -609,23 +821,29 @@ def build(
     reasons: Counter[str] = Counter()
     t0 = time.perf_counter()
 
-    def run_one(spec: SourceSpec, cat: str) -> str:
-        if not rebuild:
-            if (*_identity(spec.path), chash) in done:
-                summary.clips_skipped += 1
-                return "already built"
-        res = build_clip(spec, cat, detector=detector, detections_path=detections, encoder=enc, config=config)
-        app = commit_clip(store, res)
+    def run_one(spec: SourceSpec, cat: str | None, lab, report) -> str:
+        uri, shash = _identity(spec.path)
+        if not rebuild and (uri, shash, chash, lab.hash() if lab is not None else "") in done:
+            summary.clips_skipped += 1
+            return "already built"
+        res, app = build_into_store(store, spec, cat, labels=lab, detector=detector, detections_path=detections,
+                                    encoder=enc, config=config, batch_events=batch_events, rebuild=rebuild,
+                                    source_hash=shash, progress=report)
         summary.clips += 1
         summary.events += res.events_found
-        summary.accepted += len(res.records)
-        summary.added += app.added
-        summary.duplicates += app.skipped
-        summary.rejected += len(res.rejects)
-        if any(r["stage"] in ("decode", "detections") for r in res.rejects):
+        summary.accepted += res.n_records
+        summary.added += app["added"]
+        summary.duplicates += app["skipped"]
+        summary.rejected += res.n_rejected
+        summary.frames += res.frames
+        summary.frames_decoded += int(res.read.get("frames_decoded", 0))
+        if app["resumed_from"]:
+            summary.resumed += 1
+        if any(r["stage"] in ("decode", "detections") and r["reason"] in WHOLE_SOURCE_REASONS
+               for r in res.rejects):
             summary.clips_rejected += 1
         reasons.update(r["reason"] for r in res.rejects)
-        return f"{len(res.records)} records, {len(res.rejects)} rejected"
+        return f"{res.n_records} records, {res.n_rejected} rejected"
 
     if progress:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -635,13 +853,22 @@ def build(
             TextColumn("{task.description}"), transient=False,
         ) as bar:
             task = bar.add_task("", total=len(specs))
-            for spec, cat in zip(specs, cats):
-                bar.update(task, description=f"{cat}: {spec.clip_dir.name if spec.clip_dir else spec.path.name}")
-                note = run_one(spec, cat)
+            inner = bar.add_task("", total=None, visible=False)
+
+            def report(stage: str, done_n: int, total: int) -> None:
+                what = "frames" if stage == "detect" else "events"
+                bar.update(inner, completed=done_n, total=max(total, 1), visible=True,
+                           description=f"  {what} {done_n}/{total}")
+
+            for spec, cat, lab in zip(specs, cats, per_event):
+                name = spec.clip_dir.name if spec.clip_dir else spec.path.name
+                bar.update(task, description=f"{cat or 'per-event labels'}: {name}")
+                note = run_one(spec, cat, lab, report)
+                bar.update(inner, visible=False)
                 bar.update(task, advance=1, description=note)
     else:
-        for spec, cat in zip(specs, cats):
-            run_one(spec, cat)
+        for spec, cat, lab in zip(specs, cats, per_event):
+            run_one(spec, cat, lab, None)
     summary.rejected_by_reason = dict(reasons)
     summary.seconds = time.perf_counter() - t0
     return summary

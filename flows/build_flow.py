@@ -83,9 +83,8 @@ def discover_inbox(inbox: str | Path, *, settle_seconds: float = 0.0, now: float
     ``settle_seconds`` ago are left for the next run (a copy still in progress).
     """
     from abc_memory.build import resolve_sources
-    from abc_memory.sources import VIDEO_EXTENSIONS
+    from abc_memory.sources import is_media_file
 
-    media = tuple(VIDEO_EXTENSIONS) + (".mcap",)
     inbox = Path(inbox)
     if not inbox.is_dir():
         raise InputError(f"inbox {inbox} is not a folder (expected <inbox>/<category>/<video>)")
@@ -96,7 +95,7 @@ def discover_inbox(inbox: str | Path, *, settle_seconds: float = 0.0, now: float
         if settle_seconds:
             entries = [p for p in entries if now - _newest_mtime(p) >= settle_seconds]
         for entry in entries:
-            if entry.is_file() and entry.suffix.lower() not in media:
+            if entry.is_file() and not is_media_file(entry):
                 continue  # a README, a labels file, a detections sidecar...
             try:
                 specs = resolve_sources([entry])

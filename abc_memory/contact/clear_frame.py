@@ -117,6 +117,16 @@ def _contact_region(box: Box, rel: Box, grow: float) -> Box:
     return (x1 - gx, y1 - gy, x2 + gx, y2 + gy)
 
 
+def window_frames(frames: Mapping[int, np.ndarray] | Sequence[np.ndarray], lo: int, hi: int) -> list[int]:
+    """The frame numbers in ``[lo, hi]`` that ``frames`` holds: a sequence holds ``0..len-1``; a mapping
+    (a :class:`~abc_memory.sources.windows.FrameWindow` of a long recording) holds its keys, which may
+    have gaps (a folder of every 6th frame, a frame that did not decode)."""
+    if isinstance(frames, Mapping) or hasattr(frames, "indices"):
+        keys = frames.indices() if hasattr(frames, "indices") else sorted(frames)
+        return [int(t) for t in keys if lo <= t <= hi]
+    return list(range(max(0, lo), min(len(frames) - 1, hi) + 1))
+
+
 def choose_clear_frame(
     frames: Mapping[int, np.ndarray] | Sequence[np.ndarray],
     detections: Mapping[int, FrameDetections],
@@ -127,7 +137,8 @@ def choose_clear_frame(
     skin: SkinConfig | None = None,
     contact_run: tuple[int, int] | None = None,
 ) -> ClearFrame:
-    """Pick F_c in [F_j - window_before, F_j + window_after]; ``frames`` indexable by frame number.
+    """Pick F_c in [F_j - window_before, F_j + window_after]; ``frames`` indexable by frame number
+    (a list of a clip's frames, or a mapping of the frames a window holds: see :func:`window_frames`).
 
     ``contact_box`` (hand box ∩ object box at F_j) marks where the contact will be:
     a frame qualifies only if no hand covers that region (placed in the frame's object
@@ -141,9 +152,9 @@ def choose_clear_frame(
     not cover. Frames of ``contact_run`` (the event's first and last frame) never
     qualify: a hand in contact is over the object, whatever its box says.
     """
-    n = len(frames)
-    lo, hi = max(0, frame_contact - config.window_before), min(n - 1, frame_contact + config.window_after)
-    window = list(range(lo, hi + 1))
+    lo, hi = frame_contact - config.window_before, frame_contact + config.window_after
+    window = window_frames(frames, lo, hi)
+    lo, hi = (window[0], window[-1]) if window else (max(0, lo), hi)
     track = track_object(detections, frame_contact, object_box, window, config)
     rel = None
     if contact_box is not None:

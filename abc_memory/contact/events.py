@@ -4,11 +4,19 @@ One event per (hand side, contiguous contact run). Single-frame flicker of the
 contact state is bridged (``max_gap_frames``) and short runs are dropped
 (``min_run_frames``); F_j is the first frame of the run, where the hand first
 touches the object.
+
+The detections can be a stream (a long recording's
+:meth:`~abc_memory.detections.track.DetectionTrack.scan`, in any frame order):
+per contact frame only the frame number and side are kept (a few bytes), and
+each event keeps its first contact, so an hour of video in contact most of the
+time costs megabytes, not a Python object per frame. Gaps are measured in frame
+numbers, so a folder of every 6th frame bridges less than a full-rate one.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from array import array
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 from abc_memory.contact.config import EventConfig
@@ -30,20 +38,17 @@ class Contact:
 
 @dataclass(frozen=True)
 class ContactEvent:
-    """A contiguous run of contact frames of one hand; ``frame_contact`` is F_j."""
+    """A contiguous run of contact frames of one hand; ``frame_contact`` is F_j, ``first`` its contact."""
 
     side: str
     start_frame: int
     end_frame: int
-    contacts: tuple[Contact, ...]
+    first: Contact
+    n_frames: int = 1  # contact frames in the run (bridged gaps not counted)
 
     @property
     def frame_contact(self) -> int:
-        return self.contacts[0].frame
-
-    @property
-    def first(self) -> Contact:
-        return self.contacts[0]
+        return self.first.frame
 
 
 def _default_matcher(det: FrameDetections):
@@ -85,21 +90,50 @@ def _runs(frames: list[int], max_gap: int) -> list[list[int]]:
 
 
 def find_events(
-    detections: Mapping[int, FrameDetections],
+    detections: Mapping[int, FrameDetections] | Iterable[FrameDetections],
     config: EventConfig = EventConfig(),
     matcher: Callable[[FrameDetections], object] | None = None,
 ) -> list[ContactEvent]:
-    """All contact events of a clip, ordered by F_j then side."""
-    by_side: dict[str, dict[int, Contact]] = {}
-    for frame in sorted(detections):
-        for c in frame_contacts(detections[frame], config, matcher):
-            by_side.setdefault(c.side, {})[frame] = c
+    """All contact events of a clip or recording, ordered by F_j then side.
+
+    ``detections``: a mapping frame -> detections, or an iterable of ``FrameDetections``
+    (a stream; any order). Only contact frames are remembered, compactly."""
+    stream = (detections[f] for f in sorted(detections)) if isinstance(detections, Mapping) else detections
+    frames_by_side: dict[str, array] = {}
+    # The contacts that may start a run. A contact within max_gap + 1 frames after an earlier contact of
+    # its side is mid-run whatever else arrives (more frames only join runs), so in a stream in frame
+    # order it is dropped; a stream out of order keeps every contact (safe, and rare).
+    starts: dict[str, dict[int, Contact]] = {}
+    last: dict[str, int] = {}
+    in_order, prev = True, None
+    for det in stream:
+        if prev is not None and det.frame < prev:
+            in_order = False
+        prev = det.frame
+        for c in frame_contacts(det, config, matcher):
+            frames_by_side.setdefault(c.side, array("q")).append(c.frame)
+            lf = last.get(c.side)
+            if not in_order or lf is None or c.frame - lf > config.max_gap_frames + 1:
+                starts.setdefault(c.side, {})[c.frame] = c
+            last[c.side] = c.frame if lf is None else max(lf, c.frame)
     events = []
-    for side, contacts in by_side.items():
-        for run in _runs(list(contacts), config.max_gap_frames):
-            span = run[-1] - run[0] + 1
-            if span < config.min_run_frames:
+    for side, frames in frames_by_side.items():
+        for start, end, count in _runs_compact(frames, config.max_gap_frames):
+            if end - start + 1 < config.min_run_frames:
                 continue
-            events.append(ContactEvent(side, run[0], run[-1], tuple(contacts[f] for f in run)))
+            events.append(ContactEvent(side, start, end, starts[side][start], count))
     events.sort(key=lambda e: (e.frame_contact, e.side))
     return events
+
+
+def _runs_compact(frames: array, max_gap: int) -> list[tuple[int, int, int]]:
+    """``(start, end, count)`` of each run of ``frames`` (sorted here; gaps up to ``max_gap`` bridged)."""
+    import numpy as np
+
+    if not frames:
+        return []
+    f = np.unique(np.frombuffer(frames, dtype=np.int64))
+    breaks = np.flatnonzero(np.diff(f) > max_gap + 1)
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [len(f) - 1]])
+    return [(int(f[a]), int(f[b]), int(b - a + 1)) for a, b in zip(starts, ends)]

@@ -2,7 +2,9 @@
 
 Nearby frames overlap far more than F_j and F_c do, so each link is easy to
 estimate and the product maps F_j to F_c. A link spans up to ``max_step`` frames
-(halved down to 1 when it fails its gates), which saves most of the feature work. Features (ORB or SIFT) are taken
+(halved down to 1 when it fails its gates), which saves most of the feature work;
+where frames are missing (a folder of every 6th frame, a frame that did not decode)
+steps count the frames there are. Features (ORB or SIFT) are taken
 outside the hand boxes, which move independently of the scene; matches pass
 Lowe's ratio test and RANSAC. Every link must pass the gates (fewest inliers,
 largest mean inlier reprojection error); the first link that fails rejects the
@@ -47,6 +49,11 @@ class FeatureCache:
             self.norm = cv2.NORM_L2
         self.matcher = cv2.BFMatcher(self.norm)
         self._cache: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+
+    def drop_before(self, index: int) -> None:
+        """Forget the features of frames before ``index`` (a long recording's cache stays bounded)."""
+        for k in [k for k in self._cache if k < index]:
+            del self._cache[k]
 
     def features(self, index: int, bgr: np.ndarray, hand_boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray | None]:
         if index not in self._cache:
@@ -105,15 +112,22 @@ def chain_homography(
     cache = cache or FeatureCache(config)
     if frame_from == frame_to:
         return ChainResult(np.eye(3), 0, 0.0, 0)
-    direction = 1 if frame_to > frame_from else -1
+    from abc_memory.contact.clear_frame import window_frames
+
+    # the frames there are between the two (all of them in a clip; a sparse folder's or a window's own)
+    path = window_frames(frames, min(frame_from, frame_to), max(frame_from, frame_to))
+    if frame_to < frame_from:
+        path = path[::-1]
+    if not path or path[0] != frame_from or path[-1] != frame_to:
+        raise ValueError(f"frames {frame_from} and {frame_to} must both be held to chain them")
     H = np.eye(3)
     min_inl, max_err = 10**9, 0.0
-    cur, links = frame_from, 0
+    pos, cur, links = 0, frame_from, 0
     fa = cache.features(cur, frames[cur], hand_boxes.get(cur, ()))
     while cur != frame_to:
-        step = min(max(1, config.max_step), abs(frame_to - cur))
+        step = min(max(1, config.max_step), len(path) - 1 - pos)
         while True:  # the longest link that passes the gates, halving the step on failure
-            nxt = cur + direction * step
+            nxt = path[pos + step]
             fb = cache.features(nxt, frames[nxt], hand_boxes.get(nxt, ()))
             Hl, n, err, reason = estimate_link(fa, fb, cache)
             if not reason and n < config.min_inliers:
@@ -134,7 +148,7 @@ def chain_homography(
         H = Hl @ H
         links += 1
         min_inl, max_err = min(min_inl, n), max(max_err, err)
-        cur, fa = nxt, fb
+        pos, cur, fa = pos + step, nxt, fb
     H = H / H[2, 2]
     return ChainResult(H, min_inl, max_err, links)
 

@@ -255,6 +255,24 @@ class BuiltinDetectorConfig:
     min_side_frames: int = 3
     #: after the onset, a hand stays in contact while its box overlaps the object box grown by this share
     contact_box_grow: float = 0.2
+    # --- long recordings (builtin_stream): the clip path runs on bounded spans of hand activity
+    #: a source of at most this many frames is one span (a clip is detected as ``detect`` does); a
+    #: longer hand episode is cut into spans of this many frames
+    span_max_frames: int = 300
+    #: consecutive spans of one long episode overlap by this many frames (a grasp near a cut is whole in one)
+    span_overlap_frames: int = 90
+    #: frames before the first hand of an episode that its span starts with (the object before the reach)
+    span_pad_before: int = 30
+    #: frames after the last hand of an episode that its span keeps
+    span_pad_after: int = 15
+    #: an episode goes on through at most this many frames without a hand
+    span_max_gap: int = 10
+    #: a scene cut ends an episode: consecutive 32x18 grey thumbnails differing by more than this mean
+    #: absolute grey level (0-255); head motion within a take stays well below (measured on the
+    #: synthetic recordings, see builtin_stream)
+    cut_threshold: float = 25.0
+    #: an event within this many frames of an event of the same hand from an overlapping span is the same
+    span_dedupe_frames: int = 15
 
 
 def _disk(px: int):
@@ -320,6 +338,17 @@ class _Object:
 def _box_of(mask: np.ndarray) -> tuple[int, int, int, int]:
     ys, xs = np.nonzero(mask)
     return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
+
+
+@dataclass(frozen=True)
+class PreparedFrame:
+    """A frame at work resolution: its original shape, the small image, scale, skin mask and hands."""
+
+    shape: tuple
+    small: np.ndarray
+    scale: float
+    skin: np.ndarray
+    hands: list
 
 
 class BuiltinDetector:
@@ -878,25 +907,31 @@ class BuiltinDetector:
 
     def detect(self, frames: Iterable) -> dict[int, FrameDetections]:
         """Detections for every frame: ``frames`` is a frame source, ``(index, t, bgr)`` tuples, or BGR arrays."""
-        import cv2
-
-        cfg = self.config
-        indices, shapes, smalls, scales = [], [], [], []
+        indices, preps = [], []
         for k, item in enumerate(frames):
             if isinstance(item, tuple):
                 index, bgr = int(item[0]), item[-1]
             else:
                 index, bgr = k, item
-            bgr = np.asarray(bgr)
-            small, scale = self._work(bgr)
             indices.append(index)
-            shapes.append(bgr.shape)
-            smalls.append(small)
-            scales.append(scale)
-        if not smalls:
+            preps.append(self.prepare(bgr))
+        if not preps:
             return {}
-        skins = [skin_mask(s, cfg) for s in smalls]
-        hands = [self._hands(sk) for sk in skins]
+        return self.detect_prepared(indices, [p.shape for p in preps], [p.small for p in preps],
+                                    [p.scale for p in preps], [p.skin for p in preps], [p.hands for p in preps])
+
+    def prepare(self, bgr: np.ndarray) -> PreparedFrame:
+        """One frame at work resolution with its skin mask and hands (what the clip path starts from)."""
+        bgr = np.asarray(bgr)
+        small, scale = self._work(bgr)
+        skin = skin_mask(small, self.config)
+        return PreparedFrame(bgr.shape, small, scale, skin, self._hands(skin))
+
+    def detect_prepared(self, indices, shapes, smalls, scales, skins, hands) -> dict[int, FrameDetections]:
+        """:meth:`detect` on frames already at work resolution (a span of a long recording)."""
+        import cv2
+
+        cfg = self.config
         moved = None
         homs: list = []
         same_size = len({s.shape for s in smalls}) == 1

@@ -5,15 +5,15 @@ Layout as EPIC ships it: ``<root>/<participant>/<video_id>.pkl`` (``P01/P01_01.p
 Boxes and offsets are normalised to the frame and scaled here to ``width`` x
 ``height`` (EPIC's detections were made on 456x256 frames, the default; pass the
 frame source's size to get pixels of your frames). Frame numbers become 0-based.
-The pickle is read with :func:`~abc_memory.detections.hoa_proto.load_pickle`,
-which admits no class, so a hostile file fails before anything runs.
+The pickle is read by :func:`~abc_memory.detections.hoa_proto.iter_pickled_bytes`,
+which unpickles nothing and admits no opcode a list of bytes does not need, so a
+hostile file fails before anything runs.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from abc_memory.detections.hoa_proto import decode_frame, load_pickle
 from abc_memory.detections.types import FrameDetections
 from abc_memory.errors import InputError
 
@@ -43,23 +43,10 @@ def resolve_hoa_path(path: str | Path, video_id: str | None = None) -> Path:
 def load_hoa(
     path: str | Path, width: int = EPIC_WIDTH, height: int = EPIC_HEIGHT, video_id: str | None = None
 ) -> dict[int, FrameDetections]:
-    """``{frame: FrameDetections}`` in pixels of a ``width`` x ``height`` frame, 0-based frames."""
-    if width <= 0 or height <= 0:
-        raise InputError(f"frame size must be positive, got {width}x{height}")
-    file = resolve_hoa_path(path, video_id)
-    messages = load_pickle(file)
-    if not messages:
-        raise InputError(f"{file}: no detections (the list is empty)")
-    expect_id = video_id or file.stem
-    out: dict[int, FrameDetections] = {}
-    for k, data in enumerate(messages):
-        try:
-            vid, det = decode_frame(data, int(width), int(height))
-        except Exception as exc:  # noqa: BLE001 - a malformed message is the file's fault
-            raise InputError(f"{file}: message {k} is not a valid EPIC Detections message: {exc}") from exc
-        if vid and vid != expect_id:
-            raise InputError(f"{file}: message {k} belongs to video {vid!r}, expected {expect_id!r}")
-        if det.frame in out:
-            raise InputError(f"{file}: message {k} repeats frame_number {det.frame + 1}")
-        out[det.frame] = det
-    return out
+    """``{frame: FrameDetections}`` in pixels of a ``width`` x ``height`` frame, 0-based frames.
+
+    Everything in memory: for long recordings use :class:`abc_memory.detections.track.HoaTrack`.
+    """
+    from abc_memory.detections.track import HoaTrack
+
+    return {d.frame: d for d in HoaTrack(path, int(width), int(height), video_id=video_id).scan()}

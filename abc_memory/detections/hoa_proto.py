@@ -9,12 +9,18 @@ step), with the field numbers of the ``epic_kitchens.hoa`` library.
 Pickles can run code when loaded. :func:`load_pickle` uses an unpickler that
 admits no class at all: a list of bytes needs none, and a hostile file fails
 with :class:`~abc_memory.errors.InputError` before anything runs.
+:func:`iter_pickled_bytes` goes further for long videos: it walks the pickle's
+opcodes without building anything and yields where each message's bytes lie in
+the file, so a reader holds an index of offsets rather than every message; any
+opcode that a list of bytes does not need (a global, a call) is refused.
 """
 
 from __future__ import annotations
 
 import io
 import pickle
+import pickletools
+from collections.abc import Iterator
 from functools import lru_cache
 from pathlib import Path
 
@@ -168,6 +174,79 @@ def load_pickle(path: str | Path) -> list[bytes]:
     if not isinstance(obj, list) or not all(isinstance(b, (bytes, bytearray)) for b in obj):
         raise InputError(f"hand-object pickle {path} must hold a list of bytes, got {type(obj).__name__}")
     return [bytes(b) for b in obj]
+
+
+# opcodes a pickled list of bytes is made of (protocols 3-5); their arguments' length prefix in bytes
+_BYTES_OPS = {"SHORT_BINBYTES": 1, "BINBYTES": 4, "BINBYTES8": 8, "BYTEARRAY8": 8}
+_MEMO_PUT = {"MEMOIZE", "BINPUT", "LONG_BINPUT", "PUT"}
+_MEMO_GET = {"BINGET", "LONG_BINGET", "GET"}
+_NEUTRAL = {"PROTO", "FRAME"}
+
+
+class _NotAListOfBytes(ValueError):
+    pass
+
+
+def iter_pickled_bytes(path: str | Path) -> Iterator[tuple[int, int]]:
+    """``(offset, length)`` in the file of each ``bytes`` item of a pickled list, in list order.
+
+    Nothing is unpickled: the opcodes are read as a stream (constant memory) and
+    only those a list of bytes is made of are admitted, so a hostile or foreign
+    file raises :class:`InputError` naming the opcode and its byte position.
+    """
+    path = Path(path)
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise InputError(f"cannot read hand-object pickle {path}: {exc.strerror or exc}") from exc
+    memo: dict[int, tuple[int, int] | None] = {}
+    last: tuple[int, int] | None = None  # the object on top of the stack, if it is bytes
+    state = "start"  # start -> list -> (items) -> stop
+    pending: list[tuple[int, int]] = []
+    n_items = 0
+    with f:
+        if not f.read(1):
+            raise InputError(f"hand-object pickle {path} is empty")
+        f.seek(0)
+        try:
+            for op, arg, pos in pickletools.genops(f):
+                name = op.name
+                if name in _NEUTRAL:
+                    continue
+                if state == "start":
+                    if name != "EMPTY_LIST":
+                        raise _NotAListOfBytes(f"refused: it starts with {name} at byte {pos}, not a list")
+                    state, last = "list", None
+                    continue
+                if name == "STOP":
+                    state = "stop"
+                    break
+                if name in _MEMO_PUT:
+                    memo[len(memo) if name == "MEMOIZE" else int(arg)] = last
+                elif name in _MEMO_GET:
+                    if memo.get(int(arg)) is None:
+                        raise _NotAListOfBytes(f"memo reference {arg} at byte {pos} is not a bytes item")
+                    last = memo[int(arg)]
+                    pending.append(last)
+                elif name in _BYTES_OPS:
+                    last = (pos + 1 + _BYTES_OPS[name], len(arg))
+                    pending.append(last)
+                elif name == "MARK":
+                    last = None
+                elif name in ("APPENDS", "APPEND"):
+                    yield from pending
+                    n_items += len(pending)
+                    pending, last = [], None
+                else:
+                    raise _NotAListOfBytes(f"refused opcode {name} at byte {pos} (a list of bytes needs none)")
+        except _NotAListOfBytes as exc:
+            raise InputError(f"hand-object pickle {path} is not a list of serialized detections: {exc}") from exc
+        except Exception as exc:  # noqa: BLE001 - a cut-off or garbled file is the file's fault
+            raise InputError(f"hand-object pickle {path} is damaged: {exc}") from exc
+    if state != "stop":
+        raise InputError(f"hand-object pickle {path} is damaged: it ends before its STOP opcode")
+    if pending:
+        raise InputError(f"hand-object pickle {path} is not a list of bytes: items outside the list")
 
 
 def dump_pickle(messages: list[bytes], path: str | Path) -> None:

@@ -34,35 +34,18 @@ def parse_line(line: str) -> FrameDetections:
 
 
 def load_jsonl(path: str | Path) -> dict[int, FrameDetections]:
-    """``{frame: FrameDetections}`` from a detections JSON Lines file; InputError names file and line."""
+    """``{frame: FrameDetections}`` from a detections JSON Lines file; InputError names file and line.
+
+    Everything in memory: for long recordings use :class:`abc_memory.detections.track.JsonlTrack`.
+    """
+    from abc_memory.detections.track import JsonlTrack
+
     path = Path(path)
-    out: dict[int, FrameDetections] = {}
-    try:
-        f = open(path, encoding="utf-8")  # noqa: SIM115 - closed below
-    except OSError as exc:
-        raise InputError(f"cannot read detections {path}: {exc.strerror or exc}") from exc
-    with f:
-        lineno = 0
-        try:
-            for lineno, line in enumerate(f, start=1):  # noqa: B007 - lineno is used in the error
-                if not line.strip():
-                    continue
-                try:
-                    det = parse_line(line)
-                except json.JSONDecodeError as exc:
-                    raise InputError(
-                        f"{path}:{lineno}: not valid JSON: {exc.msg} (column {exc.colno})"
-                    ) from exc
-                except (ValueError, TypeError, KeyError) as exc:
-                    raise InputError(f"{path}:{lineno}: bad detections: {exc}") from exc
-                if det.frame in out:
-                    raise InputError(f"{path}:{lineno}: frame {det.frame} appears twice")
-                out[det.frame] = det
-        except UnicodeDecodeError as exc:
-            raise InputError(f"{path}:{lineno + 1}: not UTF-8 text: {exc.reason}") from exc
-    if not out:
-        raise InputError(f"{path}: no detections (the file is empty)")
-    return out
+    if not path.exists():
+        raise InputError(f"cannot read detections {path}: no such file")
+    track = JsonlTrack(path, 1, 1)
+    track.rescale = False
+    return {d.frame: d for d in track.scan()}
 
 
 def dump_jsonl(detections: dict[int, FrameDetections] | Iterable[FrameDetections], path: str | Path) -> Path:

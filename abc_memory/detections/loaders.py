@@ -4,36 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from abc_memory.detections.types import FrameDetections, HandDetection, ObjectDetection
+from abc_memory.detections.track import rescale
+from abc_memory.detections.types import FrameDetections
 from abc_memory.errors import InputError
 
 #: backend -> the id written into memory records' ``detector`` field
 DETECTOR_IDS = {"jsonl": "jsonl", "hoa": "hoa", "builtin": "builtin-skin-fg-v1"}
 FILE_KINDS = ("jsonl", "hoa")
-
-
-def _scale(det: FrameDetections, width: int, height: int) -> FrameDetections:
-    sx, sy = width / det.width, height / det.height
-
-    def box(b):
-        return (b[0] * sx, b[1] * sy, b[2] * sx, b[3] * sy)
-
-    return FrameDetections(
-        frame=det.frame,
-        width=width,
-        height=height,
-        hands=tuple(
-            HandDetection(
-                box=box(h.box),
-                score=h.score,
-                side=h.side,
-                state=h.state,
-                offset=(h.offset[0] * sx, h.offset[1] * sy),
-            )
-            for h in det.hands
-        ),
-        objects=tuple(ObjectDetection(box=box(o.box), score=o.score) for o in det.objects),
-    )
 
 
 def load_detections(
@@ -54,10 +31,7 @@ def load_detections(
         from abc_memory.detections.jsonl import load_jsonl
 
         dets = load_jsonl(path)
-        dets = {
-            f: d if (d.width, d.height) == (width, height) else _scale(d, width, height)
-            for f, d in dets.items()
-        }
+        dets = {f: rescale(d, width, height) for f, d in dets.items()}
     elif kind == "hoa":
         from abc_memory.detections.hoa import load_hoa
 

@@ -1,8 +1,10 @@
 """Frame sources: one interface over video files, EPIC frame folders and MCAP image topics.
 
 ``open_source(path)`` picks the implementation from the container: a folder is a
-frame folder, ``.mcap`` an MCAP file (``file.mcap#/topic`` selects a topic, which
-is also the source's ``uri``), anything else a video file read by OpenCV.
+frame folder, ``.tar`` an EPIC per-video frame archive (read in place), ``.mcap``
+an MCAP file (``file.mcap#/topic`` selects a topic, which is also the source's
+``uri``), anything else a video file read by OpenCV. ``windows.WindowReader``
+reads only the frames a build needs from any of them.
 """
 
 from __future__ import annotations
@@ -12,9 +14,16 @@ from pathlib import Path
 from abc_memory.errors import InputError
 from abc_memory.sources.base import FrameSource, FrameSourceError
 
-__all__ = ["FrameSource", "FrameSourceError", "open_source", "VIDEO_EXTENSIONS"]
+__all__ = ["FrameSource", "FrameSourceError", "open_source", "is_media_file", "MEDIA_SUFFIXES", "VIDEO_EXTENSIONS"]
 
 VIDEO_EXTENSIONS = (".mp4", ".m4v", ".avi", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv", ".flv", ".ts")
+#: file suffixes that are a source on their own (videos, MCAP files, EPIC frame tars)
+MEDIA_SUFFIXES = VIDEO_EXTENSIONS + (".mcap", ".tar")
+
+
+def is_media_file(path: str | Path) -> bool:
+    """True for a file ``open_source`` reads as one source (by its suffix; it may still be damaged)."""
+    return Path(path).suffix.lower() in MEDIA_SUFFIXES
 
 
 def _split_topic(path: str | Path, topic: str | None) -> tuple[Path, str | None]:
@@ -30,7 +39,7 @@ def open_source(path: str | Path, topic: str | None = None, fps: float | None = 
     """Open frames from ``path``: a video file, an EPIC-style frame folder, or an MCAP file.
 
     ``topic`` picks the MCAP image topic (default: the only one); ``fps`` gives a frame
-    folder its frame rate (folders carry none). Errors are :class:`InputError` naming the path.
+    folder or tar its frame rate (they carry none). Errors are :class:`InputError` naming the path.
     """
     p, topic = _split_topic(path, topic)
     if not p.exists():
@@ -39,6 +48,12 @@ def open_source(path: str | Path, topic: str | None = None, fps: float | None = 
         from abc_memory.sources.folder import FrameFolderSource
 
         return FrameFolderSource(p, fps=fps)
+    from abc_memory.sources.tar import is_tar_path
+
+    if is_tar_path(p):
+        from abc_memory.sources.tar import FrameTarSource
+
+        return FrameTarSource(p, fps=fps)
     if p.suffix.lower() == ".mcap":
         from abc_memory.sources.mcap_source import McapSource
 
@@ -49,5 +64,5 @@ def open_source(path: str | Path, topic: str | None = None, fps: float | None = 
         return VideoSource(p)
     raise InputError(
         f"{p}: unsupported input type {p.suffix or '(no extension)'!r}; expected a video "
-        f"({', '.join(VIDEO_EXTENSIONS)}), an .mcap file, or a folder of frame_0000000001.jpg files"
+        f"({', '.join(VIDEO_EXTENSIONS)}), an .mcap file, a folder of frame_0000000001.jpg files, or a .tar of them"
     )

@@ -1,10 +1,19 @@
 """The frame-source interface every container implements, and the error a damaged input raises.
 
-A source yields ``(index, timestamp_s, bgr_uint8)`` with ``index`` the 0-based
-position of the frame in its container. A damaged input does not lose the good
-frames before the damage: iteration yields them, then raises
-:class:`FrameSourceError` whose ``.frame`` is the first bad index, so a caller
-can either use what was read or reject the clip with the reason.
+A source yields ``(index, timestamp_s, bgr_uint8)`` with ``index`` the frame's
+identity: its 0-based position in a video or MCAP topic, and for numbered frame
+files (folders, tars) the number on disk minus one, whatever the numbering (a
+segment of a video, every 6th frame and gaps are normal: :meth:`indices` lists
+the frames there are). A damaged input does not lose the good frames before the
+damage: iteration yields them, then raises :class:`FrameSourceError` whose
+``.frame`` is the first bad index, so a caller can either use what was read or
+reject the part that needs the damaged frames.
+
+Nothing here holds a whole recording: :meth:`read` and :meth:`iter_frames` decode
+what is asked for, and :mod:`abc_memory.sources.windows` reads only the frames a
+build needs. ``random_access`` tells how: files of frames (folders, tars, MCAP)
+read any frame at the same cost; a video decoder streams, so far jumps seek (to
+the key frame before, then decode forward) and short ones decode forward.
 """
 
 from __future__ import annotations
@@ -52,6 +61,8 @@ class FrameSource(ABC):
     fps: float | None = None
     width: int | None = None
     height: int | None = None
+    #: True when any frame costs the same to read (files of frames); False for a streaming decoder
+    random_access: bool = True
 
     def __iter__(self) -> Iterator[tuple[int, float, np.ndarray]]:
         return self.iter_frames()
@@ -61,7 +72,20 @@ class FrameSource(ABC):
         """Yield ``(index, timestamp_s, bgr)`` for ``start <= index < stop`` in order."""
 
     @abstractmethod
-    def __len__(self) -> int: ...
+    def __len__(self) -> int:
+        """How many frames the source holds (for numbered files: how many files, not the highest number)."""
+
+    def indices(self) -> np.ndarray:
+        """Sorted int64 array of the frame indices the source holds (``0..len-1`` unless numbered sparsely)."""
+        return np.arange(len(self), dtype=np.int64)
+
+    def __contains__(self, index: object) -> bool:
+        return isinstance(index, (int, np.integer)) and 0 <= int(index) < len(self)
+
+    @property
+    def end(self) -> int:
+        """One past the highest frame index."""
+        return len(self)
 
     @abstractmethod
     def read(self, index: int) -> np.ndarray:

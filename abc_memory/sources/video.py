@@ -4,9 +4,19 @@ The frame count comes from the container (``CAP_PROP_FRAME_COUNT``); when the
 container does not say, it is counted once by grabbing every frame. A file that
 yields fewer frames than it declares is truncated: the frames before the damage
 are yielded, then :class:`FrameSourceError` names the first missing frame.
-Seeking uses ``CAP_PROP_POS_FRAMES`` (FFmpeg seeks to the previous key frame and
-decodes forward, so the frame is exact); sequential reads never seek.
 Timestamps are ``index / fps`` (deterministic, unlike the container's clock).
+
+Reading a few windows of a long video (:mod:`abc_memory.sources.windows`) uses
+:meth:`VideoSource.advance`: a short jump forward grabs the frames in between
+(OpenCV's ``grab`` still decodes them, but skips the colour conversion and the
+copy), a far one seeks with ``CAP_PROP_POS_FRAMES`` (FFmpeg seeks to the key
+frame before it and decodes forward, so the frame is exact). Every seek is
+checked: after the next read the decoder must report the frame asked for
+(``CAP_PROP_POS_FRAMES == index + 1``, which OpenCV derives from the decoded
+packet's timestamp). A container whose seeks miss is reopened and read by
+grabbing forward from then on (``seek_exact`` becomes False); the tests stamp
+each frame's number into its pixels and check seeks land on it for mp4v, MJPG,
+XVID, FFV1, VP8/VP9 and the other codecs this OpenCV writes.
 """
 
 from __future__ import annotations
@@ -20,6 +30,11 @@ from abc_memory.sources.base import FrameSource, FrameSourceError, sha256_file
 
 
 class VideoSource(FrameSource):
+    random_access = False
+    #: jumps forward of at most this many frames grab instead of seeking (a seek decodes from the key
+    #: frame before its target: mp4v's key frames are 12 apart as OpenCV writes it)
+    max_grab_gap = 24
+
     def __init__(self, path: str | Path):
         import cv2
 
@@ -45,6 +60,13 @@ class VideoSource(FrameSource):
         self._counted: int | None = None
         self._pos = 0  # index of the frame the next cap.read() returns
         self._hash: str | None = None
+        self._verify_seek = False  # the next read checks that the last seek landed where asked
+        #: False once a seek has missed its frame: from then on jumps are made by grabbing forward
+        self.seek_exact = True
+        #: frames decoded and converted / decoded and skipped (grab) / seeks made (see windows.ReadStats)
+        self.frames_read = 0
+        self.frames_grabbed = 0
+        self.seeks = 0
 
     def __len__(self) -> int:
         if self._declared is not None:
@@ -66,23 +88,78 @@ class VideoSource(FrameSource):
     def _seek(self, index: int) -> None:
         import cv2
 
-        if index != self._pos:
-            self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-            self._pos = index
+        if index == self._pos:
+            return
+        if not self.seek_exact:
+            self._grab_from_start(index)
+            return
+        self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        self._pos = index
+        self._verify_seek = True
+        self.seeks += 1
+
+    def _grab_from_start(self, index: int) -> None:
+        """Position the decoder at ``index`` without seeking: reopen if behind, then grab forward."""
+        import cv2
+
+        if index < self._pos or self._pos < 0:
+            self._cap.release()
+            self._cap = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
+            self._pos = 0
+        self._grab(index - self._pos)
+
+    def _grab(self, n: int) -> None:
+        for _ in range(n):
+            if not self._cap.grab():
+                bad = self._pos
+                self._pos = -1
+                raise FrameSourceError(
+                    f"{self.path}: cannot decode frame {bad} of {len(self)} (the file is truncated or corrupt)",
+                    path=self.path,
+                    frame=bad,
+                )
+            self._pos += 1
+            self.frames_grabbed += 1
+
+    def advance(self, index: int) -> None:
+        """Make ``index`` the next frame read: grab short jumps forward, seek far ones (or backwards)."""
+        index = int(index)
+        if index == self._pos:
+            return
+        gap = index - self._pos
+        if self._pos >= 0 and 0 < gap <= self.max_grab_gap:
+            self._grab(gap)
+        else:
+            self._seek(index)
+
+    def read_next(self, index: int) -> np.ndarray:
+        """Decode frame ``index``: the next frame after :meth:`advance` (or the previous read)."""
+        self.advance(index)
+        return self._decode_next(index)
 
     def _decode_next(self, index: int) -> np.ndarray:
+        import cv2
+
         ok, frame = self._cap.read()
         if not ok or frame is None:
             self._pos = -1  # the decoder state is unknown now: seek before the next read
+            self._verify_seek = False
             raise FrameSourceError(
                 f"{self.path}: cannot decode frame {index} of {len(self)} (the file is truncated or corrupt)",
                 path=self.path,
                 frame=index,
             )
+        if self._verify_seek:
+            self._verify_seek = False
+            landed = int(round(self._cap.get(cv2.CAP_PROP_POS_FRAMES))) - 1
+            if landed != index:  # this container's seeks are not frame-accurate: grab from here on
+                self.seek_exact = False
+                self._pos = -1
+                self._grab_from_start(index)
+                return self._decode_next(index)
+        self.frames_read += 1
         self._pos = index + 1
         if frame.ndim == 2:
-            import cv2
-
             frame = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
         self._note_size(frame, index)
         return frame

@@ -9,7 +9,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from abc_memory.store import layout
-from abc_memory.store.schema import REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
+from abc_memory.store.schema import PROGRESS_SCHEMA, REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
 
 
 @dataclass
@@ -21,7 +21,7 @@ class BadFile:
 def _expected_schema(store, path: Path):
     if path.parent.parent == store.root / layout.MEMORY_DIR:
         return memory_schema(store.info.embedding_dim)
-    return SOURCE_SCHEMA if path.parent.name == "sources" else REJECT_SCHEMA
+    return {"sources": SOURCE_SCHEMA, "progress": PROGRESS_SCHEMA}.get(path.parent.name, REJECT_SCHEMA)
 
 
 def check_store(store) -> tuple[list[Path], list[BadFile]]:
@@ -36,7 +36,7 @@ def check_store(store) -> tuple[list[Path], list[BadFile]]:
             continue
         expected = _expected_schema(store, path)
         names = set(table.schema.names)
-        missing = [f.name for f in expected if f.name not in names]
+        missing = [f.name for f in expected if f.name not in names and not f.nullable]
         if missing:
             bad.append(BadFile(rel, f"missing columns {missing}"))
             continue

@@ -8,6 +8,7 @@ Layout::
     <root>/memory/category=<name>/part-*.parquet   memory records, immutable
     <root>/tables/sources/part-*.parquet           which inputs were seen (sources table)
     <root>/tables/rejects/part-*.parquet           inputs and events the builder turned down
+    <root>/tables/progress/part-*.parquet          batches of long sources committed so far (resume points)
     <root>/quarantine/                             bad files moved aside by ``robo-abc check --quarantine``
 
 A commit writes every new file under a hidden temporary name (``.tmp-...``, which
@@ -37,7 +38,7 @@ TXN_DIR = "meta/txn"
 QUARANTINE_DIR = "quarantine"
 TMP_PREFIX = ".tmp-"
 PART_GLOB = "part-*.parquet"
-TABLE_NAMES = ("sources", "rejects")
+TABLE_NAMES = ("sources", "rejects", "progress")
 
 
 def category_dir(root: Path, category: str) -> Path:

@@ -24,7 +24,8 @@ from abc_memory import PIPELINE_VERSION
 from abc_memory.detections.types import CONTACT_STATES, HAND_SIDES
 
 # Format of the store on disk. A reader refuses a newer *major* version.
-FORMAT_VERSION = "1.0"
+# 1.1: sources.labels_hash (per-event labels) and the progress table (long videos committed in batches).
+FORMAT_VERSION = "1.1"
 FORMAT_MAJOR = int(FORMAT_VERSION.split(".")[0])
 
 POINT = pa.list_(pa.float32(), 2)
@@ -115,6 +116,32 @@ SOURCE_SCHEMA = pa.schema(
         pa.field("pipeline_version", pa.string(), nullable=False),
         pa.field("detector", pa.string()),
         pa.field("encoder_id", pa.string()),
+        pa.field("created_at", pa.timestamp("us", tz="UTC"), nullable=False),
+        # 1.1: what the per-event labels of this build depend on (annotation segments, kept nouns); null or
+        # empty when the category came with the source (--category, a labels file)
+        pa.field("labels_hash", pa.string()),
+    ]
+)
+
+#: One row per committed batch of a long source still being built (format 1.1): every event with
+#: F_j < upto_frame is in the store; records and rejected count everything committed so far. A build
+#: that finds a row for its own (source, config, detector, encoder, labels) resumes from upto_frame;
+#: its final commit writes the sources row.
+PROGRESS_SCHEMA = pa.schema(
+    [
+        pa.field("source_uri", pa.string(), nullable=False),
+        pa.field("source_hash", pa.string(), nullable=False),
+        pa.field("category", pa.string(), nullable=False),
+        pa.field("config_hash", pa.string(), nullable=False),
+        pa.field("pipeline_version", pa.string(), nullable=False),
+        pa.field("detector", pa.string(), nullable=False),
+        pa.field("encoder_id", pa.string(), nullable=False),
+        pa.field("labels_hash", pa.string(), nullable=False),
+        pa.field("upto_frame", pa.int64(), nullable=False),
+        pa.field("events_done", pa.int32(), nullable=False),
+        pa.field("events", pa.int32(), nullable=False),
+        pa.field("records", pa.int32(), nullable=False),
+        pa.field("rejected", pa.int32(), nullable=False),
         pa.field("created_at", pa.timestamp("us", tz="UTC"), nullable=False),
     ]
 )
@@ -271,7 +298,12 @@ def detections_json_schema() -> dict:
         "$id": "robo-abc/detections.v1.json",
         "title": "Robo-ABC per-frame hand-object detections (one JSON object per line)",
         "description": "Generated from abc_memory/store/schema.py; do not edit by hand. "
-        "frame is the 0-based index of the frame in its source.",
+        "frame is the 0-based index of the frame in its source and names that frame whatever else the "
+        "source holds: the frame-th frame of a video or MCAP image topic; for EPIC-style frame folders and "
+        "frame tars the file frame_<frame + 1>.jpg (frame_0000016827.jpg is frame 16826), so a folder of a "
+        "segment, of every Nth frame or with gaps is matched by number; frames the folder lacks are reported, "
+        "not fatal. EPIC HOA pickles name the same file by frame_number = frame + 1. Boxes made at another "
+        "resolution (width, height) are rescaled to the frames.",
         "type": "object",
         "required": ["frame", "width", "height", "hands", "objects"],
         "properties": {
@@ -285,9 +317,37 @@ def detections_json_schema() -> dict:
     }
 
 
+def annotations_json_schema() -> dict:
+    """JSON Schema of one segment of the plain per-segment annotations (JSON Lines, or CSV columns)."""
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "$id": "robo-abc/annotations.v1.json",
+        "title": "Robo-ABC per-segment labels (one JSON object per line, or a CSV with these columns)",
+        "description": "Generated from abc_memory/store/schema.py; do not edit by hand. A contact event takes "
+        "the category of the segment of its video that contains its first contact frame F_j. Frames are "
+        "0-based frame indices as in the detections JSON Lines (frame folders: file frame_<index + 1>.jpg), "
+        "both ends inclusive; segments of one video must not overlap. Categories are folder-safe names: "
+        "EPIC-style keys 'board:chopping' map to 'chopping_board' (modifiers first, joined by '_'). "
+        "EPIC-KITCHENS-100 action CSVs (EPIC_100_train.csv, 1-based frames, overlapping actions) are read "
+        "as published instead; see abc_memory/labels/annotations.py.",
+        "type": "object",
+        "required": ["video", "start_frame", "stop_frame", "category"],
+        "properties": {
+            "video": {"type": "string", "minLength": 1,
+                      "description": "the source's name: a video file's stem (P01_01), a frame folder's or "
+                      "tar's name, a synthetic clip id, or a path"},
+            "start_frame": {"type": "integer", "minimum": 0},
+            "stop_frame": {"type": "integer", "minimum": 0, "description": ">= start_frame, inclusive"},
+            "category": {"type": "string", "minLength": 1},
+        },
+        "additionalProperties": True,
+    }
+
+
 GENERATED = {
     "memory_record.v1.json": memory_record_json_schema,
     "detections.v1.json": detections_json_schema,
+    "annotations.v1.json": annotations_json_schema,
 }
 
 

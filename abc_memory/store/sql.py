@@ -8,7 +8,7 @@ import duckdb
 import pyarrow as pa
 
 from abc_memory.errors import UserError
-from abc_memory.store.schema import REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
+from abc_memory.store.schema import PROGRESS_SCHEMA, REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
 
 VIEWS_SQL = Path(__file__).resolve().parents[2] / "warehouse" / "views.sql"
 
@@ -18,11 +18,16 @@ def sql_list(paths) -> str:
     return "[" + ", ".join("'" + str(p).replace("'", "''") + "'" for p in paths) + "]"
 
 
-def _source(con, name: str, parts, schema: pa.Schema) -> str:
-    if parts:
-        return f"read_parquet({sql_list(parts)}, union_by_name = true)"
+def _source(con, name: str, parts, schema: pa.Schema, all_columns: bool = False) -> str:
+    """A relation over ``parts``. ``all_columns``: every column of ``schema`` is there, null in parts
+    written before it existed (a table that gained a column in a minor format version)."""
     con.register(f"_empty_{name}", schema.empty_table())
-    return f"_empty_{name}"
+    if not parts:
+        return f"_empty_{name}"
+    scan = f"read_parquet({sql_list(parts)}, union_by_name = true)"
+    if all_columns:
+        return f"(SELECT * FROM {scan} UNION ALL BY NAME SELECT * FROM _empty_{name})"
+    return scan
 
 
 def connect(store) -> duckdb.DuckDBPyConnection:
@@ -32,8 +37,9 @@ def connect(store) -> duckdb.DuckDBPyConnection:
     sql = VIEWS_SQL.read_text()
     sql = sql.replace("{memory_source}", _source(con, "memory", store.part_files("memory"),
                                                  memory_schema(store.info.embedding_dim)))
-    sql = sql.replace("{sources_source}", _source(con, "sources", store.part_files("sources"), SOURCE_SCHEMA))
-    sql = sql.replace("{rejects_source}", _source(con, "rejects", store.part_files("rejects"), REJECT_SCHEMA))
+    sql = sql.replace("{sources_source}", _source(con, "sources", store.part_files("sources"), SOURCE_SCHEMA, True))
+    sql = sql.replace("{rejects_source}", _source(con, "rejects", store.part_files("rejects"), REJECT_SCHEMA, True))
+    sql = sql.replace("{progress_source}", _source(con, "progress", store.part_files("progress"), PROGRESS_SCHEMA, True))
     sql = sql.replace("{embedding_dim}", str(store.info.embedding_dim))
     con.execute(sql)
     return con

@@ -37,6 +37,7 @@ from abc_memory.store import layout
 from abc_memory.store.schema import (
     FORMAT_MAJOR,
     FORMAT_VERSION,
+    PROGRESS_SCHEMA,
     REJECT_SCHEMA,
     SOURCE_SCHEMA,
     memory_schema,
@@ -151,6 +152,14 @@ def _read_info(root: Path) -> StoreInfo:
         software_version=str(d.get("software_version", "")),
         categories=dict(d.get("categories", {})),
     )
+
+
+def _newer_version(a: str, b: str) -> str:
+    """The later of two ``major.minor`` versions (a store this code writes into takes its minor version)."""
+    def key(v: str) -> tuple[int, ...]:
+        return tuple(int(x) for x in v.split(".") if x.isdigit())
+
+    return a if key(a) >= key(b) else b
 
 
 def _validate_category(name: str) -> str:
@@ -342,7 +351,7 @@ class MemoryStore:
             c["records"] += self._footer(p).num_rows
             c["parts"] += 1
         info = StoreInfo(
-            format_version=self.info.format_version,
+            format_version=_newer_version(self.info.format_version, FORMAT_VERSION),
             encoder_id=self.info.encoder_id,
             embedding_dim=self.info.embedding_dim,
             created_at=self.info.created_at,
@@ -392,14 +401,16 @@ class MemoryStore:
         except (pa.ArrowInvalid, pa.ArrowTypeError) as exc:
             raise StoreError(f"{what} rows do not match the {what} schema: {exc}") from exc
 
-    def append(self, records: list[dict] = (), *, rejects: list[dict] = (), sources: list[dict] = ()) -> AppendResult:
-        """Append records (and reject/source rows) as one atomic transaction; known ids are skipped."""
+    def append(self, records: list[dict] = (), *, rejects: list[dict] = (), sources: list[dict] = (),
+               progress: list[dict] = ()) -> AppendResult:
+        """Append records (and reject/source/progress rows) as one atomic transaction; known ids are skipped."""
         records = list(records)
         by_cat: dict[str, list[dict]] = {}
         for r in records:
             by_cat.setdefault(_validate_category(r.get("category", "")), []).append(r)
         reject_t = self._side_table(list(rejects), REJECT_SCHEMA, "reject") if rejects else None
         source_t = self._side_table(list(sources), SOURCE_SCHEMA, "source") if sources else None
+        progress_t = self._side_table(list(progress), PROGRESS_SCHEMA, "progress") if progress else None
         result = AppendResult()
         with self._locked():
             new_tables = []
@@ -424,6 +435,8 @@ class MemoryStore:
             if source_t is not None and source_t.num_rows:
                 new_tables.append((source_t, layout.table_dir(self.root, "sources") / self._part_name()))
                 result.sources = source_t.num_rows
+            if progress_t is not None and progress_t.num_rows:
+                new_tables.append((progress_t, layout.table_dir(self.root, "progress") / self._part_name()))
             result.files = self._commit(new_tables)
         return result
 

@@ -273,17 +273,154 @@ def test_folder_corrupt_jpeg(tmp_path):
     assert src.read(5).shape == (48, 64, 3)
 
 
-def test_folder_gap_and_size_change(tmp_path):
+def test_folder_gap_is_a_frame_it_lacks_not_damage(tmp_path):
     frames = make_frames(4)
     d = write_folder(tmp_path / "frames", frames)
     (d / "frame_0000000002.png").unlink()
-    with pytest.raises(FrameSourceError) as e:
-        list(open_source(d))
-    assert e.value.frame == 1 and "missing" in str(e.value)
+    with open_source(d) as src:
+        assert len(src) == 3 and src.indices().tolist() == [0, 2, 3] and src.end == 4
+        got = [(i, f) for i, _, f in src]
+        assert [i for i, _ in got] == [0, 2, 3]
+        assert np.array_equal(got[1][1], frames[2])  # frame 2 is file number 3, whatever is missing
+        assert 1 not in src and 2 in src
+        with pytest.raises(FrameSourceError, match="no frame file number 2") as e:
+            src.read(1)
+        assert e.value.frame == 1
     d2 = write_folder(tmp_path / "f2", frames[:2] + [np.zeros((10, 10, 3), np.uint8)])
     with pytest.raises(FrameSourceError) as e:
         list(open_source(d2))
     assert e.value.frame == 2
+
+
+def _write_numbered(folder: Path, numbers, frames) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for n, f in zip(numbers, frames):
+        cv2.imwrite(str(folder / f"frame_{n:010d}.png"), f)
+    return folder
+
+
+def test_folder_of_a_segment_and_of_every_sixth_frame(tmp_path):
+    frames = make_frames(10)
+    seg = _write_numbered(tmp_path / "seg", range(16827, 16837), frames)
+    with open_source(seg, fps=60) as src:
+        assert src.indices().tolist() == list(range(16826, 16836))  # number on disk - 1
+        assert np.array_equal(src.read(16830), frames[4])
+        assert [i for i, _, _ in src.iter_frames(16830, 16833)] == [16830, 16831, 16832]
+        assert list(src.iter_frames(0, 100)) == []
+        _, t, _ = next(src.iter_frames(16830))
+        assert t == pytest.approx(16830 / 60)
+    sixth = _write_numbered(tmp_path / "sixth", range(1, 60, 6), frames)
+    with open_source(sixth) as src:
+        assert src.indices().tolist() == list(range(0, 59, 6)) and len(src) == 10
+        assert np.array_equal(src.read(54), frames[9])
+
+
+def _write_tar(path: Path, folder: Path, prefix: str = "./") -> Path:
+    import tarfile
+
+    with tarfile.open(path, "w") as tf:
+        for p in sorted(folder.iterdir()):
+            tf.add(p, arcname=f"{prefix}{p.name}")
+    return path
+
+
+def test_epic_frame_tar_read_in_place(tmp_path):
+    frames = make_frames(8)
+    d = write_folder(tmp_path / "frames", frames, ext=".jpg")
+    (d / "frame_0000000003.jpg").unlink()
+    tar = _write_tar(tmp_path / "P01_01.tar", d)
+    with open_source(d) as folder, open_source(tar, fps=50) as src:
+        assert type(src).__name__ == "FrameTarSource" and src.random_access
+        assert src.indices().tolist() == folder.indices().tolist() == [0, 1, 3, 4, 5, 6, 7]
+        for k in (7, 0, 4):  # any order: one seek and one read each
+            assert np.array_equal(src.read(k), folder.read(k))
+        assert [i for i, _, _ in src] == folder.indices().tolist()
+        assert src.fps == 50 and src.damage is None
+        with pytest.raises(FrameSourceError, match="no frame file number 3"):
+            src.read(2)
+        import hashlib
+
+        assert src.content_hash() == hashlib.sha256(tar.read_bytes()).hexdigest()
+    # members under a folder name work too; a truncated archive keeps its whole members
+    tar2 = _write_tar(tmp_path / "P01_02.tar", d, prefix="P01_02/")
+    assert open_source(tar2).indices().tolist() == [0, 1, 3, 4, 5, 6, 7]
+    data = tar.read_bytes()
+    cut = tmp_path / "cut.tar"
+    cut.write_bytes(data[: len(data) // 2])
+    with open_source(cut) as src:
+        assert 0 < len(src) < 7 and src.damage
+        assert all(src.read(i).shape == frames[0].shape for i in src.indices().tolist())
+
+
+def test_bad_tars(tmp_path):
+    (tmp_path / "x.tar").write_bytes(b"not a tar at all" * 100)
+    with pytest.raises(InputError, match="x.tar"):
+        open_source(tmp_path / "x.tar")
+    (tmp_path / "x.tar.gz").write_bytes(b"\x1f\x8b")
+    with pytest.raises(InputError, match="compressed tar cannot be read in place"):
+        open_source(tmp_path / "x.tar.gz")
+    import tarfile
+
+    with tarfile.open(tmp_path / "notes.tar", "w") as tf:
+        (tmp_path / "a.txt").write_text("x")
+        tf.add(tmp_path / "a.txt", arcname="a.txt")
+    with pytest.raises(InputError, match="no frames"):
+        open_source(tmp_path / "notes.tar")
+
+
+def _stamped(i: int, w: int = 160, h: int = 96) -> np.ndarray:
+    """A frame whose number is written in its top row as 12 black/white blocks, over varying texture."""
+    rng = np.random.default_rng(i)
+    img = rng.integers(0, 60, (h, w, 3), dtype=np.uint8) + 60
+    cv2.circle(img, (10 + (3 * i) % (w - 20), 60), 8, (0, 0, 255), -1)
+    for b in range(12):
+        img[0:12, b * 12 : (b + 1) * 12] = 255 if (i >> b) & 1 else 0
+    return img
+
+
+def _stamp_of(img: np.ndarray) -> int:
+    return sum(1 << b for b in range(12) if img[3:9, b * 12 + 3 : b * 12 + 9].mean() > 127)
+
+
+@pytest.mark.parametrize("fourcc,ext", [("mp4v", ".mp4"), ("MJPG", ".avi"), ("XVID", ".avi"), ("FFV1", ".mkv"),
+                                        ("mp4v", ".mov"), ("VP80", ".webm")])
+def test_video_seeks_land_on_the_frame_they_name(tmp_path, fourcc, ext):
+    n = 150
+    vw = cv2.VideoWriter(str(tmp_path / f"v{ext}"), cv2.VideoWriter_fourcc(*fourcc), 30.0, (160, 96))
+    if not vw.isOpened():
+        pytest.skip(f"this OpenCV build cannot write {fourcc}")
+    for i in range(n):
+        vw.write(_stamped(i))
+    vw.release()
+    with open_source(tmp_path / f"v{ext}") as src:
+        assert not src.random_access
+        for k in (97, 3, 140, 12, 13, 60, 149, 0, 61, 75):  # backwards, forwards, next to each other
+            assert _stamp_of(src.read_next(k)) == k, (fourcc, k)
+        assert src.seek_exact and src.seeks > 0
+        # short jumps forward grab rather than seek
+        seeks = src.seeks
+        for k in (100, 105, 120):
+            assert _stamp_of(src.read_next(k)) == k
+        assert src.seeks == seeks and src.frames_grabbed >= 4 + 14
+
+
+def test_video_falls_back_to_grabbing_when_a_seek_misses(tmp_path, monkeypatch):
+    vw = cv2.VideoWriter(str(tmp_path / "v.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (160, 96))
+    for i in range(80):
+        vw.write(_stamped(i))
+    vw.release()
+    src = open_source(tmp_path / "v.mp4")
+    real_set = src._cap.set
+
+    def lying_set(prop, value):  # a container whose seeks land 3 frames early
+        return real_set(prop, max(0, value - 3))
+
+    monkeypatch.setattr(src, "_cap", type("Cap", (), {"set": staticmethod(lying_set),
+                                                       "read": src._cap.read, "grab": src._cap.grab,
+                                                       "get": src._cap.get, "release": src._cap.release})())
+    assert _stamp_of(src.read_next(50)) == 50
+    assert not src.seek_exact
+    assert _stamp_of(src.read_next(20)) == 20 and _stamp_of(src.read_next(70)) == 70
 
 
 def test_bad_paths(tmp_path):
