@@ -85,6 +85,10 @@ class ClipResult:
     n_rejected: int = 0
     #: what reading cost (``sources.windows.ReadStats``: frames decoded, skipped, seeks ...)
     read: dict = field(default_factory=dict)
+    #: reject reason -> count over every batch of this build (``rejects`` holds the last batch's rows)
+    reasons: dict[str, int] = field(default_factory=dict)
+    #: category -> records over every batch (one entry unless labelled per event)
+    categories: dict[str, int] = field(default_factory=dict)
 
     def source_entry(self) -> dict:
         """The row for the store's sources table (counts cover every batch of the source)."""
@@ -117,7 +121,7 @@ class BuildSummary:
     rejected: int = 0  # reject rows
     rejected_by_reason: dict[str, int] = field(default_factory=dict)
     frames: int = 0  # frames the sources hold
-    frames_decoded: int = 0  # frames decoded for the events' windows
+    frames_decoded: int = 0  # frames decoded: the events' windows (and the built-in detector's pass)
     resumed: int = 0  # sources whose interrupted build was carried on
     store: str = ""
     encoder_id: str = ""
@@ -459,6 +463,7 @@ def build_clip(
                      config_hash(config), labels_hash=labels.hash() if labels is not None else "")
 
     def reject(stage, reason, frame=None, detail="", cat=None) -> None:
+        res.reasons[reason] = res.reasons.get(reason, 0) + 1
         res.rejects.append(_reject(res.source_uri, res.source_hash, cat or src_category, stage, reason, frame,
                                    detail))
 
@@ -530,13 +535,22 @@ def build_clip(
                 return finish()
         res.timings["detections"] = time.perf_counter() - t1
         res.events_found = len(events)
+        lost = []
+        if _is_numbered_files(src) and events:  # a subsampled folder: F_j onto the first frame it holds
+            from abc_memory.contact.events import anchor_on_held_frames
+
+            events, lost = anchor_on_held_frames(events, src.__contains__, track, config.events)
+        for ev in lost:
+            if ev.frame_contact >= resume_from:
+                reject("decode", "contact_frame_missing", ev.frame_contact,
+                       f"contact run {ev.start_frame}..{ev.end_frame} ({ev.side} hand): {src.uri} holds none of "
+                       "its frames")
         if not events:
-            if resume_from == 0:
+            if resume_from == 0 and not lost:
                 reject("events", "no_contact_events", None,
                        "no hand in portable/stationary contact with a matched object for "
                        f"{config.events.min_run_frames}+ frames")
             return finish()
-
         # --- labels, then the events' windows in file order
         todo = []
         for ev in events:
@@ -556,7 +570,7 @@ def build_clip(
         cache = FeatureCache(config.homography)
         pending: list[tuple] = []
         embed_s, since_batch = 0.0, 0
-        done_before = sum(1 for ev in events if ev.frame_contact < resume_from)
+        done_before = sum(1 for ev in events if ev.frame_contact < resume_from) + len(lost)
         for k, (ev, cat) in enumerate(todo):
             fj = ev.frame_contact
             lo, hi = event_window(ev, config)
@@ -613,6 +627,7 @@ def _make_records(pending: list[tuple], res: ClipResult, encoder, config: BuildC
     emb = np.asarray(encoder.encode(crops_rgb), np.float32)
     records = []
     for (out, cat), e in zip(pending, emb):
+        res.categories[cat] = res.categories.get(cat, 0) + 1
         ev, cf, chain, aff = out.event, out.clear, out.chain, out.affordance
         records.append(
             make_record(
@@ -836,13 +851,13 @@ def build(
         summary.duplicates += app["skipped"]
         summary.rejected += res.n_rejected
         summary.frames += res.frames
-        summary.frames_decoded += int(res.read.get("frames_decoded", 0))
+        summary.frames_decoded += int(res.read.get("frames_decoded", 0)) + int(
+            res.read.get("frames_decoded_detector", 0))
         if app["resumed_from"]:
             summary.resumed += 1
-        if any(r["stage"] in ("decode", "detections") and r["reason"] in WHOLE_SOURCE_REASONS
-               for r in res.rejects):
+        if any(reason in WHOLE_SOURCE_REASONS for reason in res.reasons):
             summary.clips_rejected += 1
-        reasons.update(r["reason"] for r in res.rejects)
+        reasons.update(res.reasons)
         return f"{res.n_records} records, {res.n_rejected} rejected"
 
     if progress:

@@ -12,15 +12,31 @@ def register(subparsers) -> None:
     b = subparsers.add_parser(
         "build",
         help="extract affordance memory records from egocentric clips into a store",
-        description="Extract affordance memory (object crop + contact points) from egocentric clips "
-        "(video files, EPIC frame folders, MCAP files, synthetic clip folders or folders of them) "
-        "into a memory store. Sources already built with the same content and config are skipped.",
+        description="Extract affordance memory (object crop + contact points) from egocentric video of any "
+        "length (video files, EPIC frame folders and frame tars, MCAP files, synthetic clip folders or folders "
+        "of them) into a memory store. Only the frames around contact events are decoded. Sources already "
+        "built with the same content, config and labels are skipped; an interrupted build resumes.",
     )
-    b.add_argument("sources", nargs="+", metavar="SRC", help="video, frame folder, .mcap, clip folder, or a folder of them")
+    b.add_argument("sources", nargs="+", metavar="SRC",
+                   help="video, frame folder, EPIC frame .tar, .mcap, clip folder, or a folder of them")
     who = b.add_mutually_exclusive_group(required=True)
     who.add_argument("--category", help="object category of every source")
     who.add_argument("--labels", metavar="FILE",
                      help="CSV 'path,category' or JSON {path: category}; 'auto' reads each synthetic clip's gt.json")
+    who.add_argument("--annotations", metavar="FILE",
+                     help="label each contact event by the action segment containing its first contact frame: "
+                     "an EPIC-KITCHENS-100 action CSV as published (EPIC_100_train.csv) or a plain CSV / JSON "
+                     "Lines file of video,start_frame,stop_frame,category (schemas/annotations.v1.json)")
+    b.add_argument("--nouns", metavar="LIST",
+                   help="with --annotations: comma list of the categories (or EPIC noun keys) to keep; 'all' keeps "
+                   "every noun (default: the paper's nine seen categories)")
+    b.add_argument("--noun-classes", metavar="CSV",
+                   help="with an EPIC CSV: the noun vocabulary EPIC_100_noun_classes.csv (default: beside the CSV)")
+    b.add_argument("--video-column", metavar="NAME",
+                   help="with --annotations: the column that names the video (default video_id for EPIC, video)")
+    b.add_argument("--batch-events", type=int, default=64, metavar="N",
+                   help="commit a long source every N contact events; an interrupted build resumes after the "
+                   "last committed batch (default 64)")
     b.add_argument("--store", required=True, metavar="DIR", help="memory store root (created if missing)")
     b.add_argument("--detector", choices=("builtin", "hoa", "jsonl"), default="builtin",
                    help="hand-object detections: built-in detector, EPIC HOA pickle, or JSON Lines (default builtin)")
@@ -55,13 +71,24 @@ def run_build(args: argparse.Namespace) -> int:
 
     from rich.console import Console
 
-    from abc_memory.build import BuildConfig, build
+    from abc_memory.build import BuildConfig, build, open_annotations
+    from abc_memory.errors import UserError
 
+    if not args.annotations and (args.nouns or args.noun_classes or args.video_column):
+        raise UserError("--nouns, --noun-classes and --video-column go with --annotations")
+    if args.batch_events < 1:
+        raise UserError(f"--batch-events must be >= 1, got {args.batch_events}")
+    annotations = None
+    if args.annotations:
+        annotations = open_annotations(args.annotations, nouns=args.nouns, noun_classes=args.noun_classes,
+                                       video_column=args.video_column)
     summary = build(
         args.sources,
         args.store,
         category=args.category,
         labels=args.labels,
+        annotations=annotations,
+        batch_events=args.batch_events,
         detector=args.detector,
         detections=args.detections,
         encoder=args.encoder,

@@ -7,17 +7,24 @@ Why it is shaped like this:
   plain loop can call it too (the benchmark's baseline).
 * **Cache key = what the memory depends on**: the video's content hash (and its
   detections file's), the build config hash, the code version
-  (``PIPELINE_VERSION``), the encoder id, the detector and the category
+  (``PIPELINE_VERSION``), the encoder id, the detector and the category, or with
+  annotations the hash of the video's own segments and kept nouns
   (:func:`video_cache_key`). Results persist in ``<store>/.prefect-results``, so
   the cache belongs to the store: in a second run over the same inbox every task
   run ends `Cached` without running its body,
   a changed video always runs.
-* **Commit when the task ends**: a task builds one video and commits its records,
-  rejects and source row in one store transaction (``commit_clip``). A run killed
-  midway leaves every finished video stored and none half-written. If a run is
-  killed after a commit but before Prefect persisted the task's result, the next
-  run's task finds the build in the store's ``sources`` table and does nothing
-  (status ``in-store``).
+* **Commit in bounded batches**: a task builds one video (of any length: an hour
+  of EPIC video stays one task) and commits its records every ``batch_events``
+  contact events, each batch one store transaction with a ``progress`` row; the
+  last adds the ``sources`` row (``abc_memory.build.build_into_store``). A run
+  killed midway leaves every finished video stored, whole batches of the one in
+  progress, and the next run carries on after its last committed batch
+  (``resumed_from`` in the report). If a run is killed after the final commit but
+  before Prefect persisted the task's result, the next run's task finds the build
+  in the store's ``sources`` table and does nothing (status ``in-store``).
+* **Progress in frames and events**: a long video's task logs how far its
+  detection pass (frames) and its events have come, and keeps a Prefect progress
+  artifact up to date.
 * **Retries for I/O only**: an ``OSError`` (disk, NFS, lock trouble) is retried
   with exponential backoff; bad input is never retried, it is a reject with its
   reason, recorded in the store's ``rejects`` table (and cached like any result:
@@ -68,10 +75,26 @@ def _newest_mtime(p: Path) -> float:
     return max([p.stat().st_mtime] + [q.stat().st_mtime for q in p.rglob("*") if q.is_file()])
 
 
-def job(spec, category: str) -> dict:
-    """A task's input for one clip (``abc_memory.build.SourceSpec``): plain strings, JSON- and pickle-friendly."""
-    return {"path": str(spec.path), "category": validate_category(category),
+def job(spec, category: str | None) -> dict:
+    """A task's input for one clip (``abc_memory.build.SourceSpec``): plain strings, JSON- and pickle-friendly.
+
+    ``category`` None: the video's events are labelled by the run's annotations."""
+    return {"path": str(spec.path), "category": validate_category(category) if category is not None else None,
             "clip_dir": str(spec.clip_dir) if spec.clip_dir is not None else None}
+
+
+def discover_videos(inbox: str | Path, *, settle_seconds: float = 0.0, now: float | None = None) -> list[dict]:
+    """Every video under ``inbox``, in any layout, for a run whose annotations label the events."""
+    from abc_memory.build import resolve_sources
+
+    inbox = Path(inbox)
+    if not inbox.is_dir():
+        raise InputError(f"inbox {inbox} is not a folder")
+    now = time.time() if now is None else now
+    specs = resolve_sources([inbox])
+    if settle_seconds:
+        specs = [s for s in specs if now - _newest_mtime(s.path) >= settle_seconds]
+    return sorted((job(s, None) for s in specs if not _hidden(s.path)), key=lambda j: j["path"])
 
 
 def discover_inbox(inbox: str | Path, *, settle_seconds: float = 0.0, now: float | None = None) -> list[dict]:
@@ -157,23 +180,56 @@ def detections_file(path: str, detector: str, detections_path: str | None) -> st
     return str(found) if found is not None and Path(found).is_file() else None
 
 
-def cache_key(*, path: str, category: str, detector: str, detections_path: str | None, encoder_id: str,
-              config) -> str:
-    """What a video's memory depends on, hashed: content, detections, config, code version, encoder, detector."""
+@lru_cache(maxsize=8)
+def _annotations_cached(path: str, size: int, mtime_ns: int, nouns: str | None, noun_classes: str | None,
+                        video_column: str | None):
+    from abc_memory.build import open_annotations
+
+    return open_annotations(path, nouns=nouns, noun_classes=noun_classes, video_column=video_column)
+
+
+def load_annotations(spec: dict | None):
+    """The run's annotations (``{"path", "nouns", "noun_classes", "video_column"}``), read once per process."""
+    if not spec:
+        return None
+    p = Path(spec["path"])
+    if not p.is_file():
+        raise InputError(f"{p}: no such annotations file")
+    st = p.stat()
+    return _annotations_cached(str(p.resolve()), st.st_size, st.st_mtime_ns, spec.get("nouns"),
+                               spec.get("noun_classes"), spec.get("video_column"))
+
+
+def video_labels(path: str, clip_dir: str | None, annotations: dict | None):
+    """The per-event labels of one video from the run's annotations, or None (a category per video)."""
+    ann = load_annotations(annotations)
+    if ann is None:
+        return None
+    from abc_memory.build import SourceSpec, labels_for
+
+    return labels_for(ann, SourceSpec(Path(path), Path(clip_dir) if clip_dir else None))
+
+
+def cache_key(*, path: str, category: str | None, detector: str, detections_path: str | None, encoder_id: str,
+              config, labels_hash: str = "") -> str:
+    """What a video's memory depends on, hashed: content, detections, config, code version, encoder, detector,
+    and its labels (the category, or what its annotation segments say)."""
     from abc_memory import PIPELINE_VERSION
     from abc_memory.build import config_hash, detector_id
 
+    label = category if category is not None else f"annotations-{labels_hash}"
     parts = [content_hash(path), file_hash(detections_file(path, detector, detections_path)), config_hash(config),
-             PIPELINE_VERSION, encoder_id, detector_id(detector), category]
+             PIPELINE_VERSION, encoder_id, detector_id(detector), label]
     digest = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:40]
-    return f"build-video-{category}-{digest}"
+    return f"build-video-{category or 'annotated'}-{digest}"
 
 
 def video_cache_key(context, parameters: dict[str, Any]) -> str:
     """Prefect ``cache_key_fn`` of :func:`build_video`."""
+    labels = video_labels(parameters["path"], parameters.get("clip_dir"), parameters.get("annotations"))
     return cache_key(path=parameters["path"], category=parameters["category"], detector=parameters["detector"],
                      detections_path=parameters.get("detections_path"), encoder_id=parameters["encoder_id"],
-                     config=parameters["config"])
+                     config=parameters["config"], labels_hash=labels.hash() if labels is not None else "")
 
 
 def retry_on_oserror(task, task_run, state) -> bool:
@@ -196,48 +252,87 @@ def load_encoder(name: str, path: str | None = None):
 
 
 # ---------------------------------------------------------------- the task
-def _already_built(store, source_hash: str, category: str, cfg_hash: str, detector: str) -> dict | None:
+def _already_built(store, source_hash: str, category: str | None, cfg_hash: str, detector: str,
+                   labels_hash: str = "") -> dict | None:
     """The store's own record of this exact build, if a previous run committed it (e.g. before a kill)."""
     from abc_memory import PIPELINE_VERSION
-    from abc_memory.build import detector_id
+    from abc_memory.build import ANNOTATED, detector_id
 
     rows = store.sql(
         "SELECT records, events, rejected FROM sources WHERE source_hash = ? AND category = ? "
-        "AND config_hash = ? AND pipeline_version = ? AND detector = ? ORDER BY created_at DESC LIMIT 1",
-        [source_hash, category, cfg_hash, PIPELINE_VERSION, detector_id(detector)],
+        "AND config_hash = ? AND pipeline_version = ? AND detector = ? AND coalesce(labels_hash, '') = ? "
+        "ORDER BY created_at DESC LIMIT 1",
+        [source_hash, category if category is not None else ANNOTATED, cfg_hash, PIPELINE_VERSION,
+         detector_id(detector), labels_hash],
     ).to_pylist()
     return rows[0] if rows else None
 
 
-def _reject_reasons(rejects: list[dict]) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for r in rejects:
-        out[str(r.get("reason", "unknown"))] = out.get(str(r.get("reason", "unknown")), 0) + 1
-    return out
+class _Progress:
+    """Frames and events of one long video, in the task's log and as a Prefect progress artifact."""
+
+    def __init__(self, name: str, every_s: float = 10.0):
+        self.name, self.every_s = name, every_s
+        self.last = 0.0
+        self.artifact = None
+        self.state = {"detect": (0, 0), "events": (0, 0)}
+
+    def __call__(self, stage: str, done: int, total: int) -> None:
+        self.state[stage] = (done, total)
+        now = time.monotonic()
+        if now - self.last < self.every_s and done < total:
+            return
+        self.last = now
+        frames, events = self.state["detect"], self.state["events"]
+        parts = []
+        if frames[1]:
+            parts.append(f"frames {frames[0]}/{frames[1]}")
+        if events[1]:
+            parts.append(f"events {events[0]}/{events[1]}")
+        text = f"{self.name}: " + ", ".join(parts)
+        share = events[0] / events[1] if events[1] else (frames[0] / frames[1] if frames[1] else 0.0)
+        try:
+            from prefect import get_run_logger
+            from prefect.artifacts import create_progress_artifact, update_progress_artifact
+
+            get_run_logger().info(text)
+            if self.artifact is None:
+                self.artifact = create_progress_artifact(progress=100.0 * share, description=text)
+            else:
+                update_progress_artifact(self.artifact, progress=100.0 * share, description=text)
+        except Exception:  # noqa: BLE001 - progress is best effort (no run context in a plain loop)
+            pass
 
 
-def build_video(path: str, category: str, store_root: str, detector: str = "builtin",
+def build_video(path: str, category: str | None, store_root: str, detector: str = "builtin",
                 detections_path: str | None = None, encoder_name: str = "default",
-                encoder_path: str | None = None, encoder_id: str = "", config=None, force: bool = False) -> dict:
-    """Build one video into the store and commit it atomically; returns a summary for the run report.
+                encoder_path: str | None = None, encoder_id: str = "", config=None, force: bool = False,
+                clip_dir: str | None = None, annotations: dict | None = None, batch_events: int = 64) -> dict:
+    """Build one video into the store, committing every ``batch_events`` events; returns a summary for the report.
 
-    Bad input never raises: it comes back as rejects (stored with their reasons).
-    An ``OSError`` propagates, so that Prefect retries it. ``force`` builds even
-    when the store already holds this exact build (records are still deduplicated).
+    A long video stays one task: its batches are committed as it goes (each one
+    atomic), and a run killed midway resumes after the last committed batch
+    (``resumed_from``). Bad input never raises: it comes back as rejects (stored
+    with their reasons). An ``OSError`` propagates, so that Prefect retries it.
+    ``force`` builds even when the store already holds this exact build (records are
+    still deduplicated). ``category`` None: the run's ``annotations`` label each event.
     """
-    from abc_memory.build import BuildConfig, build_clip, commit_clip, config_hash
+    from abc_memory.build import BuildConfig, SourceSpec, build_into_store, config_hash
     from abc_memory.store import MemoryStore
 
     t0 = time.perf_counter()
     config = config or BuildConfig()
     store = MemoryStore.open(store_root, readonly=False)
-    base = {"source_uri": path, "category": category, "detector": detector}
+    base = {"source_uri": path, "category": category if category is not None else "(annotations)",
+            "detector": detector}
+    labels = video_labels(path, clip_dir, annotations)
+    lhash = labels.hash() if labels is not None else ""
     try:
         source_hash = content_hash(path)
     except UserError:
         source_hash = None  # build_clip turns an unreadable source into a reject
     if source_hash and not force:
-        done = _already_built(store, source_hash, category, config_hash(config), detector)
+        done = _already_built(store, source_hash, category, config_hash(config), detector, lhash)
         if done is not None:
             return {**base, "source_hash": source_hash, "status": "in-store", "events": done["events"],
                     "records": done["records"], "added": 0, "skipped": 0, "rejected": done["rejected"],
@@ -245,12 +340,21 @@ def build_video(path: str, category: str, store_root: str, detector: str = "buil
     encoder = load_encoder(encoder_name, encoder_path)
     if encoder_id and encoder.id != encoder_id:
         raise UserError(f"encoder {encoder_name!r} loaded as {encoder.id!r} in this worker, expected {encoder_id!r}")
-    result = build_clip(path, category, detector=detector, detections_path=detections_path, encoder=encoder,
-                        config=config)
-    appended = commit_clip(store, result)
+    spec = SourceSpec(Path(path), Path(clip_dir) if clip_dir else None)
+    if clip_dir is None:
+        from abc_memory.build import clip_spec
+
+        spec = clip_spec(path)
+    result, totals = build_into_store(store, spec, category, labels=labels, detector=detector,
+                                      detections_path=detections_path, encoder=encoder, config=config,
+                                      batch_events=batch_events, rebuild=force, source_hash=source_hash,
+                                      progress=_Progress(Path(path).name))
     return {**base, "source_hash": result.source_hash, "status": "built", "events": int(result.events_found),
-            "records": len(result.records), "added": int(appended.added), "skipped": int(appended.skipped),
-            "rejected": len(result.rejects), "reject_reasons": _reject_reasons(result.rejects),
+            "records": int(result.n_records), "added": int(totals["added"]), "skipped": int(totals["skipped"]),
+            "rejected": int(result.n_rejected), "reject_reasons": dict(result.reasons),
+            "frames": int(result.frames), "frames_decoded": int(result.read.get("frames_decoded", 0)),
+            "batches": int(totals["batches"]), "resumed_from": int(totals["resumed_from"]),
+            "records_by_category": dict(sorted(result.categories.items())),
             "seconds": time.perf_counter() - t0}
 
 
@@ -352,7 +456,8 @@ def _failed_summary(j: dict, state) -> dict:
 
 def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | None, detector: str,
              detections_path: str | None, encoder: str, encoder_path: str | None, build_config: dict | None,
-             flow_config: FlowConfig, flow_label: str, inbox: str | None = None, rebuild: bool = False) -> dict:
+             flow_config: FlowConfig, flow_label: str, inbox: str | None = None, rebuild: bool = False,
+             annotations: dict | None = None, batch_events: int = 64) -> dict:
     """Submit one build task per job to the chosen runner, wait, then report. Called inside a flow run."""
     from datetime import UTC, datetime
 
@@ -372,6 +477,13 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
     logger = get_run_logger()
     started = datetime.now(UTC)
     cfg = build_config_from(build_config)
+    if annotations:  # every video needs its segments: a missing one fails the run before any work
+        ann = load_annotations(annotations)
+        from abc_memory.build import clip_spec, source_names_of
+
+        ann.check_known([source_names_of(clip_spec(j["path"])) for j in jobs])
+        for j in jobs:
+            video_labels(j["path"], j.get("clip_dir"), annotations)
     enc = load_encoder(encoder, encoder_path)
     store_root = str(Path(store).resolve())
     MemoryStore.create(store_root, encoder_id=enc.id, embedding_dim=enc.dim)
@@ -396,7 +508,8 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
                 task_runner.submit(t, parameters={
                     "path": j["path"], "category": j["category"], "store_root": store_root, "detector": detector,
                     "detections_path": detections_path, "encoder_name": encoder, "encoder_path": encoder_path,
-                    "encoder_id": enc.id, "config": cfg, "force": rebuild,
+                    "encoder_id": enc.id, "config": cfg, "force": rebuild, "clip_dir": j.get("clip_dir"),
+                    "annotations": annotations, "batch_events": batch_events,
                 })
                 for j in jobs
             ]
@@ -434,17 +547,23 @@ def build_memory_flow(inbox: str, store: str, runner: str = "threads", dask_addr
                       encoder_path: str | None = None, build_config: dict | None = None,
                       workers: int = FlowConfig.workers, settle_seconds: float = FlowConfig.settle_seconds,
                       retries: int = FlowConfig.retries, retry_backoff_s: float = FlowConfig.retry_backoff_s,
-                      rebuild: bool = False) -> dict:
+                      rebuild: bool = False, annotations: dict | None = None, batch_events: int = 64) -> dict:
     """Build every new or changed video of ``<inbox>/<category>/<video>`` into the store.
 
-    ``rebuild`` ignores the cache and the store's sources table (records are still deduplicated by id).
+    With ``annotations`` (``{"path", "nouns", "noun_classes", "video_column"}``) the inbox may hold videos in
+    any layout and each contact event takes the category of its annotated segment. ``rebuild`` ignores the
+    cache and the store's sources table (records are still deduplicated by id).
     """
     fc = FlowConfig(workers=workers, settle_seconds=settle_seconds, retries=retries, retry_backoff_s=retry_backoff_s)
-    jobs = discover_inbox(inbox, settle_seconds=fc.settle_seconds)
+    if annotations:
+        jobs = discover_videos(inbox, settle_seconds=fc.settle_seconds)
+    else:
+        jobs = discover_inbox(inbox, settle_seconds=fc.settle_seconds)
     return run_jobs(jobs, store=store, runner=runner, dask_address=dask_address, detector=detector,
                     detections_path=detections, encoder=encoder,
                     encoder_path=encoder_path, build_config=build_config, flow_config=fc, flow_label="build-memory",
-                    inbox=str(Path(inbox).resolve()), rebuild=rebuild)
+                    inbox=str(Path(inbox).resolve()), rebuild=rebuild, annotations=annotations,
+                    batch_events=batch_events)
 
 
 @flow(name="robo-abc-add-category")
@@ -452,7 +571,8 @@ def add_category_flow(name: str, sources: list[str], store: str, runner: str = "
                       dask_address: str | None = None, detector: str = "builtin", detections: str | None = None,
                       encoder: str = "default", encoder_path: str | None = None, build_config: dict | None = None,
                       workers: int = FlowConfig.workers, retries: int = FlowConfig.retries,
-                      retry_backoff_s: float = FlowConfig.retry_backoff_s, rebuild: bool = False) -> dict:
+                      retry_backoff_s: float = FlowConfig.retry_backoff_s, rebuild: bool = False,
+                      batch_events: int = 64) -> dict:
     """Add one category's memories from the given videos; other categories' files are never written.
 
     The store writes each category into its own folder of immutable part files,
@@ -464,7 +584,7 @@ def add_category_flow(name: str, sources: list[str], store: str, runner: str = "
     return run_jobs(jobs, store=store, runner=runner, dask_address=dask_address, detector=detector,
                     detections_path=detections, encoder=encoder,
                     encoder_path=encoder_path, build_config=build_config, flow_config=fc,
-                    flow_label=f"add-category {category}", rebuild=rebuild)
+                    flow_label=f"add-category {category}", rebuild=rebuild, batch_events=batch_events)
 
 
 def validate_category(name: str) -> str:

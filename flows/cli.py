@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 
-def _common(p: argparse.ArgumentParser, *, json_flag: bool = True) -> None:
+def _common(p: argparse.ArgumentParser, *, json_flag: bool = True, annotations: bool = True) -> None:
     p.add_argument("--store", required=True, metavar="DIR", help="memory store root (created if missing)")
     p.add_argument("--runner", choices=("threads", "processes", "dask"), default="threads",
                    help="Prefect task runner (default: threads)")
@@ -28,6 +28,19 @@ def _common(p: argparse.ArgumentParser, *, json_flag: bool = True) -> None:
     p.add_argument("--retries", type=int, default=3, help="retries of a video that failed with an I/O error")
     p.add_argument("--rebuild", action="store_true",
                    help="build every video again, ignoring the cache (records are still deduplicated by id)")
+    p.add_argument("--batch-events", type=int, default=64, metavar="N",
+                   help="commit a long video every N contact events; a killed run resumes after the last "
+                   "committed batch (default 64)")
+    if annotations:
+        p.add_argument("--annotations", metavar="FILE",
+                       help="label each contact event by its action segment (EPIC_100_train.csv as published, or "
+                       "a plain video,start_frame,stop_frame,category file); the inbox may then hold videos in "
+                       "any layout")
+        p.add_argument("--nouns", metavar="LIST", help="with --annotations: categories / EPIC noun keys to keep "
+                       "('all'; default: the paper's nine seen categories)")
+        p.add_argument("--noun-classes", metavar="CSV", help="with an EPIC CSV: EPIC_100_noun_classes.csv "
+                       "(default: beside it)")
+        p.add_argument("--video-column", metavar="NAME", help="with --annotations: the column naming the video")
     if json_flag:
         p.add_argument("--json", action="store_true", help="print the run summary as JSON")
 
@@ -51,8 +64,9 @@ def register(subparsers) -> None:
     add = sub.add_parser("add-category", help="add one category's memories; other categories stay untouched",
                          description="Build the given videos as category NAME. Only memory/category=NAME is written.")
     add.add_argument("name", metavar="NAME", help="category name")
-    add.add_argument("sources", nargs="+", metavar="SRC", help="video, frame folder, .mcap, clip folder, or a folder")
-    _common(add)
+    add.add_argument("sources", nargs="+", metavar="SRC",
+                     help="video, frame folder, EPIC frame .tar, .mcap, clip folder, or a folder")
+    _common(add, annotations=False)
     add.set_defaults(func=cmd_add_category)
 
     serve = sub.add_parser("serve", help="serve a scheduled build of an inbox (needs a Prefect server)",
@@ -91,12 +105,29 @@ def _options(args) -> dict:
         raise UserError(f"--retries must be 0 or more, got {args.retries}")
     if args.dask_address and args.runner != "dask":
         raise UserError("--dask-address needs --runner dask")
-    return {
+    if args.batch_events < 1:
+        raise UserError(f"--batch-events must be at least 1, got {args.batch_events}")
+    opts = {
         "runner": args.runner, "dask_address": args.dask_address, "detector": args.detector,
         "detections": args.detections, "encoder": args.encoder, "encoder_path": args.encoder_path,
         "build_config": {"seed": args.seed} if args.seed is not None else None,
         "workers": args.workers, "retries": args.retries, "rebuild": args.rebuild,
+        "batch_events": args.batch_events,
     }
+    annotations = getattr(args, "annotations", None)
+    if not annotations and any(getattr(args, k, None) for k in ("nouns", "noun_classes", "video_column")):
+        raise UserError("--nouns, --noun-classes and --video-column go with --annotations")
+    if annotations:
+        from pathlib import Path
+
+        from flows.build_flow import load_annotations
+
+        spec = {"path": str(Path(annotations).resolve()), "nouns": args.nouns,
+                "noun_classes": str(Path(args.noun_classes).resolve()) if args.noun_classes else None,
+                "video_column": args.video_column}
+        load_annotations(spec)  # a bad file is one line here, not a failed flow run
+        opts["annotations"] = spec
+    return opts
 
 
 def _preflight(store: str, options: dict) -> None:
@@ -161,10 +192,19 @@ def _call_flow(flow_fn, **params) -> dict:
 
 def cmd_run(args) -> int:
     from abc_memory.errors import UserError
-    from flows.build_flow import build_memory_flow, discover_inbox
+    from flows.build_flow import build_memory_flow, discover_inbox, discover_videos
 
     opts = _options(args)
-    discover_inbox(args.inbox)  # InputError for a missing inbox, before any flow run
+    # InputError for a missing inbox, before any flow run (with annotations: any layout)
+    jobs = (discover_videos if opts.get("annotations") else discover_inbox)(args.inbox)
+    if opts.get("annotations"):
+        from abc_memory.build import clip_spec, source_names_of
+        from flows.build_flow import load_annotations, video_labels
+
+        ann = load_annotations(opts["annotations"])
+        ann.check_known([source_names_of(clip_spec(j["path"])) for j in jobs])
+        for j in jobs:
+            video_labels(j["path"], j.get("clip_dir"), opts["annotations"])
     if args.settle < 0:
         raise UserError(f"--settle must be 0 or more, got {args.settle}")
     _preflight(args.store, opts)

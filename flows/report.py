@@ -39,6 +39,11 @@ def video_row(s: dict) -> dict:
         "added": int(s.get("added", 0)) if s.get("status") == BUILT else 0,
         "rejected": int(s.get("rejected", 0)),
         "reject_reasons": ", ".join(f"{k}: {v}" for k, v in sorted(reasons.items())),
+        "frames": int(s.get("frames", 0)),
+        "decoded": int(s.get("frames_decoded", 0)),
+        "resumed_from": int(s.get("resumed_from", 0)),
+        "labels": ", ".join(f"{k}: {v}" for k, v in (s.get("records_by_category") or {}).items())
+        if s.get("category") == "(annotations)" else "",
         "error": s.get("error") or "",
     }
 
@@ -97,8 +102,8 @@ def render_markdown(summaries: list[dict], *, meta: dict) -> str:
              "## Videos",
              _md_table([video_row(s) for s in sorted(summaries, key=lambda s: (s.get("category", ""),
                                                                                 s.get("source_uri", "")))],
-                       ["category", "video", "status", "events", "accepted", "added", "rejected",
-                        "reject_reasons", "error"])]
+                       ["category", "video", "status", "frames", "decoded", "events", "accepted", "added",
+                        "rejected", "reject_reasons", "labels", "resumed_from", "error"])]
     if not summaries:
         parts.append("_No videos found._")
     return "\n\n".join(parts) + "\n"

@@ -137,3 +137,35 @@ def _runs_compact(frames: array, max_gap: int) -> list[tuple[int, int, int]]:
     starts = np.concatenate([[0], breaks + 1])
     ends = np.concatenate([breaks, [len(f) - 1]])
     return [(int(f[a]), int(f[b]), int(b - a + 1)) for a, b in zip(starts, ends)]
+
+
+def anchor_on_held_frames(
+    events: list[ContactEvent],
+    held: Callable[[int], bool],
+    detections: Mapping[int, FrameDetections],
+    config: EventConfig = EventConfig(),
+    matcher: Callable[[FrameDetections], object] | None = None,
+) -> tuple[list[ContactEvent], list[ContactEvent]]:
+    """Events whose F_j the source holds, and the others moved onto the first frame of their run it holds.
+
+    A frame folder of every 6th frame (or with gaps) often lacks the first contact
+    frame that full-rate detections name; its contact then starts, as far as these
+    frames can tell, at the first held frame of the run whose detections still show
+    the hand on the object. Returns ``(events, unanchored)``: the second list holds
+    events whose run has no such frame at all."""
+    out, lost = [], []
+    for ev in events:
+        if held(ev.frame_contact):
+            out.append(ev)
+            continue
+        moved = None
+        for f in range(ev.frame_contact + 1, ev.end_frame + 1):
+            if not held(f) or f not in detections:
+                continue
+            c = next((c for c in frame_contacts(detections[f], config, matcher) if c.side == ev.side), None)
+            if c is not None:
+                moved = ContactEvent(ev.side, f, ev.end_frame, c, ev.n_frames)
+                break
+        (out if moved is not None else lost).append(moved if moved is not None else ev)
+    out.sort(key=lambda e: (e.frame_contact, e.side))
+    return out, lost

@@ -55,6 +55,20 @@ def _crash_point(name: str) -> None:
         os.kill(os.getpid(), signal.SIGKILL)
 
 
+_commits_done = 0
+
+
+def _crash_after_commit() -> None:
+    """``ROBO_ABC_STORE_CRASH_AT=after_commit:N``: SIGKILL this process right after its N-th commit (a build
+    killed between two batches of a long video)."""
+    global _commits_done
+    _commits_done += 1
+    if os.environ.get(_CRASH_ENV) == f"after_commit:{_commits_done}":
+        import signal
+
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 @dataclass(frozen=True)
 class StoreConfig:
     """Knobs of the on-disk layout (not of the method)."""
@@ -438,6 +452,7 @@ class MemoryStore:
             if progress_t is not None and progress_t.num_rows:
                 new_tables.append((progress_t, layout.table_dir(self.root, "progress") / self._part_name()))
             result.files = self._commit(new_tables)
+        _crash_after_commit()
         return result
 
     def compact(self, category: str) -> dict:

@@ -1,4 +1,4 @@
-"""``robo-abc synth clips|scenes|preview``: make and look at the synthetic data (heavy imports inside)."""
+"""``robo-abc synth clips|scenes|recording|preview``: make and look at the synthetic data (heavy imports inside)."""
 
 from __future__ import annotations
 
@@ -75,6 +75,47 @@ def _scenes(args) -> int:
     return 0
 
 
+def _recording(args) -> int:
+    from abc_memory.errors import UserError
+    from abc_memory.synth.recording import FORMATS, RecordingConfig, generate_recording
+
+    cats = _categories(args.categories)
+    fmts = [f.strip() for f in args.formats.split(",") if f.strip()]
+    bad = [f for f in fmts if f not in FORMATS]
+    if bad or not fmts:
+        raise UserError(f"--formats must be a comma list of {', '.join(FORMATS)}, got {args.formats!r}")
+    size = None
+    if args.size:
+        try:
+            w, h = (int(v) for v in args.size.lower().split("x"))
+            size = (w, h)
+        except ValueError:
+            raise UserError(f"--size must look like 1920x1080, got {args.size!r}") from None
+    try:
+        cfg = RecordingConfig(minutes=args.minutes, grasp_every_s=args.grasp_every,
+                              clips_per_category=args.per_category, width=size[0] if size else None,
+                              height=size[1] if size else None, video_id=args.video_id)
+    except ValueError as exc:
+        raise UserError(str(exc)) from exc
+    from rich.progress import Progress
+
+    with Progress(transient=False) as prog:
+        task = prog.add_task("recording", total=None)
+
+        def tick(stage: str, done: int, total: int) -> None:
+            what = "rendering the clip pool" if stage == "pool" else "composing frames"
+            prog.update(task, completed=done, total=total, description=what)
+
+        out = generate_recording(args.out, cats, seed=args.seed, formats=tuple(fmts), config=cfg, progress=tick)
+    import json
+
+    meta = json.loads((out / "recording.json").read_text())
+    print(f"wrote {meta['frames']} frames ({meta['seconds']:.0f} s at {meta['fps']:g} fps, "
+          f"{meta['width']}x{meta['height']}) with {meta['grasps']} grasps under {out}; "
+          f"video {', '.join(meta['files'].get(k, '') for k in ('mp4', 'frames', 'tar') if k in meta['files'])}")
+    return 0
+
+
 def _preview(args) -> int:
     from abc_memory.synth.preview import make_preview
 
@@ -105,6 +146,21 @@ def register(subparsers) -> None:
     s.add_argument("--per-category", type=int, default=1)
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=_scenes)
+
+    r = sub.add_parser("recording", help="one long recording of many grasps with idle stretches, its EPIC-format "
+                       "action CSV, HOA pickle, JSON Lines and per-event ground truth")
+    r.add_argument("--out", required=True, help="output folder")
+    r.add_argument("--minutes", type=float, default=1.0, help="length in minutes (default 1)")
+    r.add_argument("--categories", default=None, help="comma list, or all|seen|unseen|graspable (default all)")
+    r.add_argument("--grasp-every", type=float, default=30.0, metavar="S",
+                   help="mean seconds between grasps (default 30)")
+    r.add_argument("--per-category", type=int, default=2, help="rendered clips per category, reused (default 2)")
+    r.add_argument("--formats", default="mp4", help="comma list of mp4,frames,tar (default mp4)")
+    r.add_argument("--size", default=None, metavar="WxH", help="frame size, e.g. 1920x1080 (default the clips', "
+                   "456x256)")
+    r.add_argument("--video-id", default="P90_01", help="EPIC-style video id (default P90_01)")
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=_recording)
 
     v = sub.add_parser("preview", help="contact sheet PNG of a clips or scenes folder with the GT drawn")
     v.add_argument("dir", help="a folder written by 'synth clips' or 'synth scenes'")

@@ -513,17 +513,18 @@ class _World:
         self.proj = projection_matrix(intr["fx"], intr["fy"], intr["cx"], intr["cy"], config.width, config.height,
                                       config.near, config.far)
 
-    def pose(self, plan: ClipPlan, t: int, hide_hand: bool = False) -> None:
+    def pose(self, plan: ClipPlan, t: int, hide_hand: bool = False, no_hand: bool = False) -> None:
         """Pose frame ``t``; ``hide_hand`` also moves table and wall away (they never hide the object,
-        and without them the extra occlusion render costs a fraction of a full one)."""
+        and without them the extra occlusion render costs a fraction of a full one); ``no_hand`` moves the
+        hand out of the scene only (the scene before the hand comes, for idle stretches)."""
         p = self.p
         far = [0, 0, -50] if hide_hand else [0, 0, 0]
         if hide_hand or self._hidden:
             p.resetBasePositionAndOrientation(self.table, far, [0, 0, 0, 1], **self.kw)
             p.resetBasePositionAndOrientation(self.wall, far, [0, 0, 0, 1], **self.kw)
             self._hidden = hide_hand
-        if hide_hand:
-            p.resetBasePositionAndOrientation(self.hand, far, [0, 0, 0, 1], **self.kw)
+        if hide_hand or no_hand:
+            p.resetBasePositionAndOrientation(self.hand, [0, 0, -50], [0, 0, 0, 1], **self.kw)
         else:
             pose_hand(self.hand, self.cid, plan.palm_poses[t], plan.closed * plan.closure[t])
         T = plan.obj_poses[t]
@@ -710,6 +711,46 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
     }
     write_json(clip_dir / "gt.json", meta)
     return clip_dir
+
+
+def clip_jpeg_quality(seed: int, config: ClipConfig = ClipConfig()) -> int:
+    """The JPEG quality ``render_clip(..., seed)`` writes its frames with."""
+    return realism_state(config.n_frames, config.fps, np.random.default_rng([seed, 7]), config.realism)["jpeg_quality"]
+
+
+def render_idle(category: str, seed: int, n: int, config: ClipConfig = ClipConfig()):
+    """``n`` frames of a clip's scene before the hand comes, for the idle stretch before the clip
+    (``abc_memory.synth.recording``); their JPEG quality is the clip's, ``clip_jpeg_quality(seed)``.
+
+    The same table, object, distractors and light as ``render_clip(category, seed)``; no hand; the
+    camera runs the clip's head motion backwards from frame ``n - 1`` to frame 0, so the last idle
+    frame has the clip's first camera pose. Returns ``(rgb frames, [[object boxes] per frame])``; the
+    first box of each frame is the target (``None`` when it is not in view), then the distractors.
+    """
+    plan = plan_clip(category, seed, config)
+    n = max(1, min(int(n), config.n_frames))
+    # the clip's own camera artefacts (gamma, noise level, the exposure of its first frame), so the cut
+    # from the idle stretch into the clip shows no jump; blur and noise are drawn anew
+    clip_real = realism_state(config.n_frames, config.fps, np.random.default_rng([seed, 7]), config.realism)
+    rng = np.random.default_rng([seed, 11])
+    real = {**realism_state(n, config.fps, rng, config.realism), "gamma": clip_real["gamma"],
+            "sigma": clip_real["sigma"], "gain": [clip_real["gain"][0]] * n,
+            "jpeg_quality": clip_real["jpeg_quality"]}
+    frames, boxes = [], []
+    with tempfile.TemporaryDirectory(prefix="robo_abc_idle_") as tmp:
+        world = _World(plan, config, np.random.default_rng([seed, 3]), Path(tmp))
+        try:
+            for i in range(n):
+                world.pose(plan, 0, no_hand=True)
+                rgb, segm = world.render(plan.cams[n - 1 - i], config, plan.light)
+                obj, _aff, _hand, dis = world.masks(segm)
+                frame_boxes = [mask_box(obj)]
+                frame_boxes += [mask_box(dm) for dm in dis if int(dm.sum()) >= config.min_hand_pixels]
+                boxes.append(frame_boxes)
+                frames.append(apply_realism(rgb, i, rng, real, config.realism, config.fps))
+        finally:
+            world.close()
+    return frames, boxes
 
 
 def _overlap(a, b, pad: float) -> bool:

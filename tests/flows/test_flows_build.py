@@ -265,7 +265,8 @@ def test_io_errors_are_retried_bad_input_is_rejected_bugs_fail(prefect_api, clip
     real = abc_memory.build.build_clip
 
     def flaky_build(path, category, **kw):
-        name = Path(path).parent.name if Path(path).name == "video.mp4" else Path(path).name
+        p = Path(getattr(path, "path", path))  # a path or a SourceSpec
+        name = p.parent.name if p.name == "video.mp4" else p.name
         calls[name] = calls.get(name, 0) + 1
         if name == "flaky" and calls[name] == 1:
             raise OSError(5, "Input/output error", str(path))
