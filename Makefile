@@ -39,6 +39,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/grasp.py
 	$(BIN)/python benchmarks/api_load.py
 	$(BIN)/python benchmarks/flows.py
+	$(BIN)/python benchmarks/long_recording.py
 
 clean:
 	rm -rf $(VENV) demo_out benchmarks/work .pytest_cache .ruff_cache

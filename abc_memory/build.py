@@ -57,6 +57,8 @@ STAGES = ("decode", "detections", "events", "labels", "clear_frame", "homography
 #: reject reasons that cost a source all its events (the others cost one event, or nothing)
 WHOLE_SOURCE_REASONS = ("unreadable_source", "detections_missing", "unreadable_detections",
                         "detections_beyond_clip")
+#: finished events are embedded and turned into records in groups of this many (their crops are freed)
+EMBED_EVERY = 8
 #: the sources-table category of a source labelled per event (no category name contains parentheses)
 ANNOTATED = "(annotations)"
 DETECTORS = ("builtin", "jsonl", "hoa")
@@ -443,7 +445,7 @@ def build_clip(
     A memory depends on its event's window only, so the damage elsewhere cannot
     change it (a clip is no longer rejected whole for damage outside its events).
     """
-    from abc_memory.contact.extract import event_window, extract_event
+    from abc_memory.contact.extract import EventResult, event_window, extract_event
     from abc_memory.contact.homography import FeatureCache
     from abc_memory.sources import open_source
     from abc_memory.sources.windows import WindowReader
@@ -516,7 +518,7 @@ def build_clip(
                 from abc_memory.detections.track import open_track
 
                 track = open_track(detector, Path(det_path), width, height, video_id=video_id)
-                events = find_events(track.scan(), config.events)
+                events = find_events(track.scan(config.events.contact_states), config.events)
             except (UserError, ValueError, OSError) as exc:
                 reject("detections", "unreadable_detections", None, str(exc))
                 return finish()
@@ -583,7 +585,10 @@ def build_clip(
             elif fj >= src.end and damage_text:
                 reject("decode", "decode_error", src.end, f"event at F_j={fj}: {src.uri} {damage_text}", cat)
             else:
-                out = extract_event(ev, win, track, config, cache)
+                try:
+                    out = extract_event(ev, win, track, config, cache)
+                except InputError as exc:  # a detections entry of the window that a scan only indexed
+                    out = EventResult(ev, reject=("detections", "unreadable_detections", fj, str(exc)))
                 if out.ok:
                     pending.append((out, cat))
                 else:
@@ -591,6 +596,11 @@ def build_clip(
             nxt = todo[k + 1][0].frame_contact if k + 1 < len(todo) else None
             if progress is not None:
                 progress("events", done_before + k + 1, len(events))
+            if len(pending) >= EMBED_EVERY:  # crops leave as records (PNG bytes + embedding) in small groups
+                te = time.perf_counter()
+                res.records.extend(_make_records(pending, res, encoder, config))
+                embed_s += time.perf_counter() - te
+                pending = []
             since_batch += 1
             if on_batch is not None and nxt is not None and nxt != fj and since_batch >= max(1, batch_events):
                 since_batch = 0

@@ -7,9 +7,9 @@ path with precomputed detections (the EPIC HOA pickle; JSON Lines too) and the
 EPIC-format action CSV for per-event labels (``--nouns all``). The built-in
 detector runs on the shorter 30 s recordings (it decodes every frame; no goal).
 
-Each build and each baseline runs in its own process, whose peak RSS is read
-from the kernel (``wait4``): ``peak_rss_mb`` is the whole process (Python,
-NumPy, OpenCV, PyArrow, DuckDB, the encoder), not only the frames.
+Each build and each baseline runs in its own process, which reports its own
+peak RSS (``VmHWM``): ``peak_rss_mb`` is the whole process (Python, NumPy,
+OpenCV, PyArrow, DuckDB, the encoder), not only the frames.
 ``decode_all_seconds`` is a plain sequential decode of the same file in the same
 run (the baseline); ``seconds`` and it are both timed inside their process,
 after imports. ``frames_decoded`` counts frames decoded to images for the
@@ -47,6 +47,16 @@ GOALS = {"rss_ratio_30_over_1": 1.2, "rss_mb_max": 1024.0, "rss_mb_max_hd": 2048
 
 
 # ------------------------------------------------------------------------------------------- workers
+def peak_rss_mb() -> float:
+    """This process's peak resident set since it started (``VmHWM``). Not ``wait4``'s ``ru_maxrss``: that
+    keeps the high-water mark of the parent image the child was forked from, before its ``exec``."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return round(int(line.split()[1]) / 1024.0, 1)
+    raise RuntimeError("no VmHWM in /proc/self/status")
+
+
 def worker(argv: list[str]) -> int:
     """Run one measured job in this process and print its JSON (called through ``--worker``)."""
     ap = argparse.ArgumentParser()
@@ -65,31 +75,25 @@ def worker(argv: list[str]) -> int:
         with open_source(a.video) as src:
             for _ in src:
                 n += 1
-        print(json.dumps({"seconds": time.perf_counter() - t, "frames": n}))
+        print(json.dumps({"seconds": time.perf_counter() - t, "frames": n, "peak_rss_mb": peak_rss_mb()}))
         return 0
     from abc_memory.build import build, open_annotations
 
     ann = open_annotations(a.annotations, nouns="all")
     t = time.perf_counter()
     s = build([a.video], a.store, annotations=ann, detector=a.detector, detections=a.detections, progress=False)
-    print(json.dumps({"seconds": time.perf_counter() - t, **s.to_json()}))
+    print(json.dumps({"seconds": time.perf_counter() - t, **s.to_json(), "peak_rss_mb": peak_rss_mb()}))
     return 0
 
 
 def measured(args: list[str]) -> dict:
-    """Run ``--worker args`` in a child process; its JSON plus its peak RSS (MB) from the kernel."""
+    """Run ``--worker args`` in a fresh process; its JSON, with its own peak RSS (MB)."""
     env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}" + os.environ.get("PYTHONPATH", "")}
-    p = subprocess.Popen([sys.executable, __file__, "--worker", *args], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, env=env, cwd=ROOT)
-    out = p.stdout.read()
-    err = p.stderr.read()
-    _, status, usage = os.wait4(p.pid, 0)
-    p.returncode = os.waitstatus_to_exitcode(status)
+    p = subprocess.run([sys.executable, __file__, "--worker", *args], capture_output=True, text=True, env=env,
+                       cwd=ROOT)
     if p.returncode != 0:
-        raise RuntimeError(f"worker {args[:1]} failed ({p.returncode}): {err.decode()[-3000:]}")
-    res = json.loads(out.decode().strip().splitlines()[-1])
-    res["peak_rss_mb"] = round(usage.ru_maxrss / 1024.0, 1)
-    return res
+        raise RuntimeError(f"worker {args[:1]} failed ({p.returncode}): {p.stderr[-3000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
 
 
 # ------------------------------------------------------------------------------------------- scoring
@@ -113,8 +117,61 @@ def score_store(store_root: Path, rec: Path) -> dict:
             "yield": round(len(recs) / len(events), 4) if events else 0.0}
 
 
+def cut_clip_baseline(rec: Path, video: Path, detector: str) -> dict:
+    """Each grasp's clip cut out of the recording's own video (lossless PNG frames) and built on its own
+    with its clip's detections: the same pixels as the long build saw, so any difference is the pipeline's."""
+    import shutil
+    import tempfile
+
+    import cv2
+
+    from abc_memory.build import SourceSpec, build_clip
+    from abc_memory.encoders import get_encoder
+    from abc_memory.sources import open_source
+    from abc_memory.synth.recording import load_events, score_record
+
+    enc = get_encoder("default")
+    events = load_events(rec)
+    hits = records = 0
+    meta = json.loads((rec / "recording.json").read_text())
+    scale = (meta["width"] / meta["clip_width"], meta["height"] / meta["clip_height"])
+    with tempfile.TemporaryDirectory(prefix="cut-", dir=rec) as tmp, open_source(video) as src:
+        for ev in events:
+            d = Path(tmp) / f"grasp{ev['grasp']:04d}"
+            (d / "frames").mkdir(parents=True)
+            for i, _, bgr in src.iter_frames(ev["offset"], ev["offset"] + ev["clip_frames"]):
+                cv2.imwrite(str(d / "frames" / f"frame_{i - ev['offset'] + 1:010d}.png"), bgr,
+                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
+            clip = (rec / ev["clip"]).resolve()
+            dets = clip / ("detections.jsonl" if detector == "jsonl" else "detections.pkl")
+            if scale != (1.0, 1.0) or detector != "hoa":  # the clip's detections at the recording's size
+                from abc_memory.detections.jsonl import dump_jsonl, load_jsonl
+                from abc_memory.detections.track import rescale
+
+                dets = d / "detections.jsonl"
+                dump_jsonl({f: rescale(x, meta["width"], meta["height"])
+                            for f, x in load_jsonl(clip / "detections.jsonl").items()}, dets)
+                det = "jsonl"
+            else:
+                shutil.copy(clip / "gt.json", d / "gt.json")
+                det = "hoa"
+            res = build_clip(SourceSpec(d / "frames", d), ev["category"], detector=det, detections_path=dets,
+                             encoder=enc)
+            for r in res.records:  # back in recording frames, scored like the long build's records
+                r = {**r, "frame_contact": r["frame_contact"] + ev["offset"], "frame_clear": r["frame_clear"]
+                     + ev["offset"]}
+                sc = score_record(r, events, rec)
+                records += 1
+                hits += bool(sc and sc["hit"])
+            shutil.rmtree(d)
+    return {"records": records, "gt_events": len(events), "hit_rate": round(hits / records, 4) if records else 0.0,
+            "yield": round(records / len(events), 4) if events else 0.0}
+
+
 def per_clip_baseline(rec: Path, detector: str, cache: dict) -> dict:
-    """Each of the recording's clips built on its own from its own MP4, weighted by how often it is shown."""
+    """Each of the recording's clips built on its own from its own MP4 (rendered straight to video, not
+    through the composer's JPEG frames), weighted by how often it is shown: what the extraction benchmark
+    measures."""
     from abc_memory.build import SourceSpec, build_clip
     from abc_memory.encoders import get_encoder
     from abc_memory.synth.gt import load_clip_gt
@@ -212,21 +269,25 @@ def main(argv: list[str] | None = None) -> int:
                 cmd += ["--detections", str(detections)]
             b = measured(cmd)
             q = score_store(store, rec)
-            base = per_clip_baseline(rec, det, baselines.setdefault(("cache", det), {}))
+            base = per_clip_baseline(rec, det, baselines.setdefault(("cache", det), {})) if size is None else None
+            cut = cut_clip_baseline(rec, video, det) if det != "builtin" else None
             row = {"minutes": minutes, "grasp_every_s": every, "width": meta["width"], "height": meta["height"],
                    "frames": meta["frames"], "grasps": meta["grasps"], "detector": det,
                    "events": b["events"], "records": b["accepted"], "peak_rss_mb": b["peak_rss_mb"],
                    "seconds": round(b["seconds"], 2), "frames_decoded": b["frames_decoded"],
                    "decode_all_seconds": round(dec["seconds"], 2), "decode_all_peak_rss_mb": dec["peak_rss_mb"],
                    "time_ratio": round(b["seconds"] / dec["seconds"], 3),
-                   "hit_rate": q["hit_rate"], "yield": q["yield"], "per_clip_hit_rate": base["hit_rate"],
-                   "per_clip_yield": base["yield"], "rejected": b["rejected"],
+                   "hit_rate": q["hit_rate"], "yield": q["yield"],
+                   "cut_clip_hit_rate": cut["hit_rate"] if cut else None,
+                   "cut_clip_yield": cut["yield"] if cut else None,
+                   "own_mp4_hit_rate": base["hit_rate"] if base else None,
+                   "own_mp4_yield": base["yield"] if base else None, "rejected": b["rejected"],
                    "rejected_by_reason": b["rejected_by_reason"]}
             rows.append(row)
             print(f"{minutes:g} min every {every:g} s {meta['width']}x{meta['height']} {det}: "
                   f"{row['seconds']} s (decode all {row['decode_all_seconds']} s, ratio {row['time_ratio']}), "
                   f"peak {row['peak_rss_mb']} MB, {row['records']}/{row['grasps']} records, hit {row['hit_rate']} "
-                  f"(per clip {row['per_clip_hit_rate']})", flush=True)
+                  f"(cut clips {row['cut_clip_hit_rate']}, own MP4s {row['own_mp4_hit_rate']})", flush=True)
     res = {"benchmark": "long_recording", "commit": commit(), "seed": args.seed, "machine": machine(),
            "categories": CATEGORIES, "clips_per_category": args.per_category, "encoder": "default",
            "rows": rows, "seconds_total": round(time.perf_counter() - t_all, 1)}
@@ -264,11 +325,13 @@ def goals(rows: list[dict]) -> dict:
             out[f"time_ratio_{hi:g}min_every30s_{det}"] = {"goal": GOALS["time_ratio_30min"], "got": r["time_ratio"],
                                                            "met": r["time_ratio"] <= GOALS["time_ratio_30min"]}
     for r in rows:
+        if r["cut_clip_hit_rate"] is None:
+            continue
         tag = f"{r['minutes']:g}min_every{r['grasp_every_s']:g}s_{r['width']}x{r['height']}_{r['detector']}"
-        out[f"quality_{tag}"] = {"goal": "hit_rate and yield >= per-clip builds of the same clips",
+        out[f"quality_{tag}"] = {"goal": "hit_rate and yield >= the same clips built one by one",
                                  "got": [r["hit_rate"], r["yield"]],
-                                 "baseline": [r["per_clip_hit_rate"], r["per_clip_yield"]],
-                                 "met": r["hit_rate"] >= r["per_clip_hit_rate"] and r["yield"] >= r["per_clip_yield"]}
+                                 "baseline": [r["cut_clip_hit_rate"], r["cut_clip_yield"]],
+                                 "met": r["hit_rate"] >= r["cut_clip_hit_rate"] and r["yield"] >= r["cut_clip_yield"]}
     return out
 
 
@@ -279,14 +342,19 @@ def render_md(r: dict) -> str:
              f"{r['machine']['cpus']} CPUs. Each build and each plain decode ran in its own process; peak RSS is "
              "that whole process. Per-event labels from the EPIC-format action CSV (`--nouns all`).", "",
              "| minutes | grasp every | size | detector | frames | grasps | records | peak RSS MB | build s | "
-             "decode-all s | ratio | frames decoded | hit rate (per clip) | yield (per clip) |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "decode-all s | ratio | frames decoded | hit rate | yield | cut clips: hit / yield | "
+             "own MP4s: hit / yield |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+
+    def pair(a, b) -> str:
+        return "—" if a is None else f"{a:.3f} / {b:.3f}"
+
     for x in r["rows"]:
         lines.append(f"| {x['minutes']:g} | {x['grasp_every_s']:g} s | {x['width']}x{x['height']} | {x['detector']} | "
                      f"{x['frames']} | {x['grasps']} | {x['records']} | {x['peak_rss_mb']:.0f} | {x['seconds']:.1f} | "
                      f"{x['decode_all_seconds']:.1f} | {x['time_ratio']:.3f} | {x['frames_decoded']} | "
-                     f"{x['hit_rate']:.3f} ({x['per_clip_hit_rate']:.3f}) | {x['yield']:.3f} "
-                     f"({x['per_clip_yield']:.3f}) |")
+                     f"{x['hit_rate']:.3f} | {x['yield']:.3f} | {pair(x['cut_clip_hit_rate'], x['cut_clip_yield'])} | "
+                     f"{pair(x['own_mp4_hit_rate'], x['own_mp4_yield'])} |")
     lines += ["", "## Goals", ""]
     for k, g in r["goals"].items():
         if k.startswith("quality_"):
@@ -294,7 +362,7 @@ def render_md(r: dict) -> str:
         lines.append(f"- {k}: {g['got']} (goal {'<=' if isinstance(g['goal'], float) else ''} {g['goal']}) "
                      f"{'met' if g['met'] else 'NOT met'}")
     q = [g for k, g in r["goals"].items() if k.startswith("quality_")]
-    lines.append(f"- quality (hit rate and yield no worse than the per-clip builds): "
+    lines.append(f"- quality (hit rate and yield no worse than the same clips built one by one): "
                  f"{sum(g['met'] for g in q)} of {len(q)} rows met")
     for k, g in r["goals"].items():
         if k.startswith("quality_") and not g["met"]:
@@ -308,8 +376,16 @@ def render_md(r: dict) -> str:
               "goal, reported as asked.",
               "- The built-in detector decodes every frame once at its work resolution (its `frames_decoded` "
               "includes that pass), then the events' windows again at full size.",
-              "- Per-clip baselines build each clip from its own MP4; the recording is a fresh mp4v encode of the "
-              "same frames (idle stretches between), so single records can differ by codec noise."]
+              "- Quality baselines, same run: *cut clips* = each grasp's clip cut out of the recording's own MP4 "
+              "(lossless PNG frames) and built alone with its clip's detections, i.e. the same pixels as the long "
+              "build saw (the goal: any difference would be the pipeline's); *own MP4s* = each clip built from "
+              "the MP4 the clip renderer wrote straight from its renders, what `benchmarks/extraction.py` measures. "
+              "The recording's MP4 is an mp4v encode of the clips' JPEG frames (two lossy steps), so it scores "
+              "below the own MP4s: that gap is the composer's, not the pipeline's.",
+              "- The built-in detector's rows have no cut-clip baseline (its spans are not the clips).",
+              "- Peak RSS is flat in length once warm: the first events and the first two commits of a build "
+              "take one-time steps (OpenCV and allocator buffers, DuckDB and Arrow start-up), which a 1-minute "
+              "recording with one or two grasps does not all reach."]
     return "\n".join(lines) + "\n"
 
 

@@ -124,6 +124,11 @@ class HomographyConfig:
     # Gates (paper: not given): every link of the chain must pass both.
     min_inliers: int = 20
     max_reprojection_px: float = 2.0
+    # Not in the paper: features are found on frames resized to at most this many px on their longer
+    # side (the pixel figures above are at that size; 0 = the frame as it is). EPIC's 456x256 frames are
+    # not resized; on 1080p frames ORB at full size met the inlier gate on none of the events of the
+    # 1920x1080 long-recording benchmark (benchmarks/results/long_recording.md).
+    work_max_side: int = 640
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,10 @@ outside the hand boxes, which move independently of the scene; matches pass
 Lowe's ratio test and RANSAC. Every link must pass the gates (fewest inliers,
 largest mean inlier reprojection error); the first link that fails rejects the
 event with its reason. Features are computed only for the frames of the chain,
-and cached per frame so events sharing frames share the work.
+and cached per frame so events sharing frames share the work. Frames larger than
+``work_max_side`` (1080p and up) are searched at that size and the homography is
+scaled back: the gates and the RANSAC threshold keep their meaning in pixels of a
+frame of EPIC's size, whatever the camera's resolution.
 """
 
 from __future__ import annotations
@@ -55,9 +58,22 @@ class FeatureCache:
         for k in [k for k in self._cache if k < index]:
             del self._cache[k]
 
+    def scale(self, shape: tuple[int, ...]) -> float:
+        """Work-resolution factor of frames of ``shape``: features are found on frames at most
+        ``work_max_side`` px on their longer side (1.0: the frame as it is)."""
+        side = max(shape[0], shape[1])
+        cap = self.config.work_max_side
+        return 1.0 if not cap or side <= cap else cap / side
+
     def features(self, index: int, bgr: np.ndarray, hand_boxes: Sequence[Box]) -> tuple[np.ndarray, np.ndarray | None]:
+        """Keypoints (in work-resolution pixels, see :meth:`scale`) and descriptors of frame ``index``."""
         if index not in self._cache:
             grey = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) if bgr.ndim == 3 else bgr
+            s = self.scale(grey.shape)
+            if s < 1.0:
+                grey = cv2.resize(grey, (round(grey.shape[1] * s), round(grey.shape[0] * s)),
+                                  interpolation=cv2.INTER_AREA)
+                hand_boxes = [tuple(v * s for v in b) for b in hand_boxes]
             mask = hand_mask(grey.shape, hand_boxes, self.config.hand_mask_margin_px)
             kps, desc = self.detector.detectAndCompute(grey, mask)
             pts = np.array([k.pt for k in kps], np.float32).reshape(-1, 2)
@@ -149,6 +165,11 @@ def chain_homography(
         links += 1
         min_inl, max_err = min(min_inl, n), max(max_err, err)
         pos, cur, fa = pos + step, nxt, fb
+    s = cache.scale(frames[frame_from].shape)
+    if s < 1.0:  # estimated at work resolution: H_full = S^-1 H_work S, errors in frame pixels
+        S = np.diag([s, s, 1.0])
+        H = np.linalg.inv(S) @ H @ S
+        max_err /= s
     H = H / H[2, 2]
     return ChainResult(H, min_inl, max_err, links)
 

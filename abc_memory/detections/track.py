@@ -3,11 +3,13 @@
 An hour of EPIC video has 216,000 frames of detections; as Python objects they
 would take hundreds of MB, and a build needs only the frames around its contact
 events. A :class:`DetectionTrack` therefore reads its file twice at most: one
-streaming :meth:`~DetectionTrack.scan` that validates every entry (errors name the
-file and the line or message), yields each frame's detections once (the contact
-events are found from that stream) and keeps, per frame, only the entry's byte
-offset and length; then ``track[frame]`` reads and parses single entries again
-(a small LRU cache keeps the ones in use). Memory: 16 bytes per frame.
+streaming :meth:`~DetectionTrack.scan` that validates the entries (errors name
+the file and the line or message), yields each frame's detections once (the
+contact events are found from that stream; ``scan(states)`` builds only the
+frames with a hand in contact and checks the others as far as indexing needs)
+and keeps, per frame, only the entry's byte offset and length; then
+``track[frame]`` reads and parses single entries again (a small LRU cache keeps
+the ones in use). Memory: 16 bytes per frame.
 
 Formats: the project's JSON Lines (:mod:`.jsonl`; rescaled when made at another
 resolution) and EPIC-KITCHENS-100 HOA pickles (:mod:`.hoa`, read opcode by opcode
@@ -24,7 +26,7 @@ from __future__ import annotations
 
 import json
 from collections import OrderedDict
-from collections.abc import Iterator, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -72,8 +74,10 @@ class DetectionTrack(Mapping):
         self._cache: OrderedDict[int, FrameDetections] = OrderedDict()
 
     # ---- what a format provides
-    def _entries(self) -> Iterator[tuple[FrameDetections, int, int, int]]:
-        """``(detections, offset, length, ordinal)`` for every entry in file order (validated)."""
+    def _entries(self, states: frozenset[str] | None = None) -> Iterator[tuple[FrameDetections | int, int, int, int]]:
+        """``(detections, offset, length, ordinal)`` for every entry in file order (validated). With
+        ``states``, an entry whose hands are in none of them comes as its frame number only (checked
+        for what locating it needs; the rest is validated when the frame is read)."""
         raise NotImplementedError
 
     def _where(self, ordinal: int) -> str:
@@ -84,16 +88,24 @@ class DetectionTrack(Mapping):
         raise NotImplementedError
 
     # ---- the index
-    def scan(self) -> Iterator[FrameDetections]:
-        """Every frame's detections in file order, validated; indexes the file as it goes."""
+    def scan(self, states: Iterable[str] | None = None) -> Iterator[FrameDetections]:
+        """Every frame's detections in file order, validated; indexes the file as it goes.
+
+        ``states`` (e.g. the contact states events are made of): yield only the frames with a hand in
+        one of them, and skip building the others (most frames of a long recording); every frame is
+        indexed either way, and a skipped frame is parsed in full when it is read."""
         from array import array
 
+        wanted = frozenset(states) if states is not None else None
         frames, offsets, lengths, ordinals = array("q"), array("q"), array("q"), array("q")
-        for det, offset, length, ordinal in self._entries():
-            frames.append(det.frame)
+        for det, offset, length, ordinal in self._entries(wanted):
             offsets.append(offset)
             lengths.append(length)
             ordinals.append(ordinal)
+            if isinstance(det, int):
+                frames.append(det)
+                continue
+            frames.append(det.frame)
             yield det
         if not frames:
             raise InputError(f"{self.path}: no detections (the file is empty)")
@@ -164,13 +176,14 @@ class JsonlTrack(DetectionTrack):
     def _fit(self, det: FrameDetections) -> FrameDetections:
         return rescale(det, self.width, self.height) if self.rescale else det
 
-    def _entries(self):
+    def _entries(self, states=None):
         from abc_memory.detections.jsonl import parse_line
 
         try:
             f = open(self.path, "rb")  # noqa: SIM115 - closed below
         except OSError as exc:
             raise InputError(f"cannot read detections {self.path}: {exc.strerror or exc}") from exc
+        marks = [f'"{st}"'.encode() for st in states] if states is not None else None
         with f:
             offset = 0
             for lineno, raw in enumerate(f, start=1):
@@ -182,6 +195,9 @@ class JsonlTrack(DetectionTrack):
                     text = raw.decode("utf-8")
                 except UnicodeDecodeError as exc:
                     raise InputError(f"{where}: not UTF-8 text: {exc.reason}") from exc
+                if marks is not None and not any(m in raw for m in marks):  # no hand in those states
+                    yield _frame_of_line(text, where), start, len(raw), lineno
+                    continue
                 try:
                     det = parse_line(text)
                 except json.JSONDecodeError as exc:
@@ -199,6 +215,18 @@ class JsonlTrack(DetectionTrack):
         with open(self.path, "rb") as f:
             f.seek(offset)
             return self._fit(parse_line(f.read(length).decode("utf-8")))
+
+
+def _frame_of_line(text: str, where: str) -> int:
+    """The frame of a JSON Lines entry, checked as far as indexing needs (valid JSON, a frame >= 0)."""
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{where}: not valid JSON: {exc.msg} (column {exc.colno})") from exc
+    frame = d.get("frame") if isinstance(d, dict) else None
+    if isinstance(frame, bool) or not isinstance(frame, int) or frame < 0:
+        raise InputError(f"{where}: bad detections: 'frame' must be an integer >= 0, got {frame!r}")
+    return frame
 
 
 class HoaTrack(DetectionTrack):
@@ -223,13 +251,32 @@ class HoaTrack(DetectionTrack):
             raise InputError(f"{where} belongs to video {vid!r}, expected {self.video_id!r}")
         return det
 
-    def _entries(self):
-        from abc_memory.detections.hoa_proto import iter_pickled_bytes
+    def _entries(self, states=None):
+        from abc_memory.detections.hoa_proto import iter_pickled_bytes, message_classes
+        from abc_memory.detections.types import CONTACT_STATES
 
+        wanted = {CONTACT_STATES.index(st) for st in states} if states is not None else None
+        cls = message_classes()["Detections"]
         with open(self.path, "rb") as f:
             for k, (offset, length) in enumerate(iter_pickled_bytes(self.path)):
                 f.seek(offset)
-                yield self._decode(f.read(length), self._where(k)), offset, length, k
+                data = f.read(length)
+                if wanted is not None:
+                    msg = cls()
+                    try:
+                        msg.ParseFromString(data)
+                    except Exception as exc:  # noqa: BLE001 - a malformed message is the file's fault
+                        raise InputError(f"{self._where(k)} is not a valid EPIC Detections message: {exc}") from exc
+                    if not any(h.state in wanted for h in msg.hands):
+                        if msg.frame_number < 1:
+                            raise InputError(f"{self._where(k)} is not a valid EPIC Detections message: "
+                                             f"frame_number must be >= 1, got {msg.frame_number}")
+                        if msg.video_id and msg.video_id != self.video_id:
+                            raise InputError(f"{self._where(k)} belongs to video {msg.video_id!r}, expected "
+                                             f"{self.video_id!r}")
+                        yield msg.frame_number - 1, offset, length, k
+                        continue
+                yield self._decode(data, self._where(k)), offset, length, k
 
     def _where(self, ordinal: int) -> str:
         return f"{self.path}: message {ordinal}"
@@ -250,9 +297,12 @@ class MemoryTrack(DetectionTrack):
         self._dets = dict(detections)
         self._frames = np.asarray(sorted(self._dets), dtype=np.int64)
 
-    def scan(self) -> Iterator[FrameDetections]:
+    def scan(self, states: Iterable[str] | None = None) -> Iterator[FrameDetections]:
+        wanted = frozenset(states) if states is not None else None
         for f in self._frames.tolist():
-            yield self._dets[f]
+            det = self._dets[f]
+            if wanted is None or any(h.state in wanted for h in det.hands):
+                yield det
 
     def __getitem__(self, frame: int) -> FrameDetections:
         return self._dets[int(frame)]

@@ -71,6 +71,15 @@ def test_long_video_is_one_task_labelled_per_event_committed_in_batches(prefect_
     assert store.sql("SELECT count(*) AS n FROM progress").column("n")[0].as_py() == len(events) - 1
     md = Path(result["report"]).read_text()
     assert "| frames | decoded |" in md and "cup: 2, knife: 1, mug: 1" in md
+    # the task's progress in frames and events is a Prefect progress artifact of the run
+    from prefect.client.orchestration import get_client
+    from prefect.client.schemas.filters import ArtifactFilter, ArtifactFilterType
+
+    run_id = Path(result["report"]).stem.split("-")[-1]
+    with get_client(sync_client=True) as client:
+        arts = client.read_artifacts(artifact_filter=ArtifactFilter(type=ArtifactFilterType(any_=["progress"])))
+    mine = [a for a in arts if str(a.flow_run_id).startswith(run_id)]
+    assert mine and mine[-1].data == 100.0 and f"events {len(events)}/{len(events)}" in mine[-1].description
     # the next run is a cache hit; other kept nouns are another build (labels are part of the key)
     again = build_memory_flow(str(inbox), str(tmp_path / "store"), detector="hoa",
                               detections=str(rec / "hand-objects"), annotations=ann, batch_events=1)
