@@ -118,45 +118,49 @@ def score_store(store_root: Path, rec: Path) -> dict:
 
 
 def cut_clip_baseline(rec: Path, video: Path, detector: str) -> dict:
-    """Each grasp's clip cut out of the recording's own video (lossless PNG frames) and built on its own
-    with its clip's detections: the same pixels as the long build saw, so any difference is the pipeline's."""
+    """Each grasp's clip cut out of the recording (its frames from the recording's own video as lossless PNG,
+    its detections from the recording's own file at full precision, renumbered from 0) and built on its own:
+    the same pixels and detections as the long build saw, so any difference is the pipeline's."""
     import shutil
     import tempfile
 
     import cv2
 
     from abc_memory.build import SourceSpec, build_clip
+    from abc_memory.detections.track import open_track
     from abc_memory.encoders import get_encoder
     from abc_memory.sources import open_source
     from abc_memory.synth.recording import load_events, score_record
 
     enc = get_encoder("default")
     events = load_events(rec)
-    hits = records = 0
     meta = json.loads((rec / "recording.json").read_text())
-    scale = (meta["width"] / meta["clip_width"], meta["height"] / meta["clip_height"])
+    det_file = rec / meta["files"]["detections_jsonl" if detector == "jsonl" else "hoa"]
+    track = open_track(detector, det_file, meta["width"], meta["height"]).index()
+    hits = records = 0
+
+    def line(d, frame: int) -> str:  # full float precision (FrameDetections.to_line rounds)
+        return json.dumps({"frame": frame, "width": d.width, "height": d.height,
+                           "hands": [{"box": list(h.box), "score": h.score, "side": h.side, "state": h.state,
+                                      "offset": list(h.offset)} for h in d.hands],
+                           "objects": [{"box": list(o.box), "score": o.score} for o in d.objects]})
+
     with tempfile.TemporaryDirectory(prefix="cut-", dir=rec) as tmp, open_source(video) as src:
         for ev in events:
             d = Path(tmp) / f"grasp{ev['grasp']:04d}"
             (d / "frames").mkdir(parents=True)
+            lines = []
             for i, _, bgr in src.iter_frames(ev["offset"], ev["offset"] + ev["clip_frames"]):
-                cv2.imwrite(str(d / "frames" / f"frame_{i - ev['offset'] + 1:010d}.png"), bgr,
-                            [cv2.IMWRITE_PNG_COMPRESSION, 1])
-            clip = (rec / ev["clip"]).resolve()
-            dets = clip / ("detections.jsonl" if detector == "jsonl" else "detections.pkl")
-            if scale != (1.0, 1.0) or detector != "hoa":  # the clip's detections at the recording's size
-                from abc_memory.detections.jsonl import dump_jsonl, load_jsonl
-                from abc_memory.detections.track import rescale
-
-                dets = d / "detections.jsonl"
-                dump_jsonl({f: rescale(x, meta["width"], meta["height"])
-                            for f, x in load_jsonl(clip / "detections.jsonl").items()}, dets)
-                det = "jsonl"
-            else:
-                shutil.copy(clip / "gt.json", d / "gt.json")
-                det = "hoa"
-            res = build_clip(SourceSpec(d / "frames", d), ev["category"], detector=det, detections_path=dets,
-                             encoder=enc)
+                u = i - ev["offset"]
+                cv2.imwrite(str(d / "frames" / f"frame_{u + 1:010d}.png"), bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+                if i in track:
+                    lines.append(line(track[i], u))
+            (d / "detections.jsonl").write_text("\n".join(lines) + "\n")
+            res = build_clip(SourceSpec(d / "frames"), ev["category"], detector="jsonl",
+                             detections_path=d / "detections.jsonl", encoder=enc)
+            broken = [r for r in res.rejects if r["stage"] in ("decode", "detections")]
+            if broken:  # a baseline that cannot read its own input measures nothing
+                raise RuntimeError(f"cut clip of grasp {ev['grasp']}: {broken[0]['reason']}: {broken[0]['detail']}")
             for r in res.records:  # back in recording frames, scored like the long build's records
                 r = {**r, "frame_contact": r["frame_contact"] + ev["offset"], "frame_clear": r["frame_clear"]
                      + ev["offset"]}
@@ -376,9 +380,10 @@ def render_md(r: dict) -> str:
               "goal, reported as asked.",
               "- The built-in detector decodes every frame once at its work resolution (its `frames_decoded` "
               "includes that pass), then the events' windows again at full size.",
-              "- Quality baselines, same run: *cut clips* = each grasp's clip cut out of the recording's own MP4 "
-              "(lossless PNG frames) and built alone with its clip's detections, i.e. the same pixels as the long "
-              "build saw (the goal: any difference would be the pipeline's); *own MP4s* = each clip built from "
+              "- Quality baselines, same run: *cut clips* = each grasp's clip cut out of the recording (its frames "
+              "from the recording's own MP4 as lossless PNG, its detections from the recording's own file at full "
+              "precision) and built alone, i.e. the same pixels and detections as the long build saw (the goal: "
+              "any difference would be the pipeline's); *own MP4s* = each clip built from "
               "the MP4 the clip renderer wrote straight from its renders, what `benchmarks/extraction.py` measures. "
               "The recording's MP4 is an mp4v encode of the clips' JPEG frames (two lossy steps), so it scores "
               "below the own MP4s: that gap is the composer's, not the pipeline's.",

@@ -89,6 +89,11 @@ hand are missed, and so are parts of other colours beyond ``search_px`` (a pan's
 handle); the mask is warped by the table-plane homography, so after
 the onset the box does not follow the object as the hand carries it, and a tall object's top drifts
 with parallax. Ids: ``builtin-skin-fg-v1``.
+
+Long recordings: :mod:`abc_memory.detections.builtin_stream` runs the clip path over bounded spans
+of hand activity (one streaming pass, at most ``span_max_frames`` frames at work resolution held), so
+"the clip" above is one span there: one grasp per span, the object moved by the span's end; its
+docstring says what that changes.
 """
 
 from __future__ import annotations
