@@ -448,7 +448,7 @@ def build_clip(
     from abc_memory.contact.extract import EventResult, event_window, extract_event
     from abc_memory.contact.homography import FeatureCache
     from abc_memory.sources import open_source
-    from abc_memory.sources.windows import WindowReader
+    from abc_memory.sources.windows import WindowReader, trim_heap
 
     if detector not in DETECTORS:
         raise UserError(f"unknown detector {detector!r}; choose one of {', '.join(DETECTORS)}")
@@ -608,6 +608,7 @@ def build_clip(
                 res.records.extend(_make_records(pending, res, encoder, config))
                 embed_s += time.perf_counter() - te
                 pending = []
+                trim_heap()  # the commit should not pile on top of memory the loop has freed
                 batch = Batch(res.records, res.rejects, nxt, done_before + k + 1)
                 on_batch(batch)
                 res.n_records += len(res.records)

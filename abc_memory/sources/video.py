@@ -132,15 +132,18 @@ class VideoSource(FrameSource):
         else:
             self._seek(index)
 
-    def read_next(self, index: int) -> np.ndarray:
-        """Decode frame ``index``: the next frame after :meth:`advance` (or the previous read)."""
-        self.advance(index)
-        return self._decode_next(index)
+    def read_next(self, index: int, out: np.ndarray | None = None) -> np.ndarray:
+        """Decode frame ``index``: the next frame after :meth:`advance` (or the previous read).
 
-    def _decode_next(self, index: int) -> np.ndarray:
+        ``out``: a BGR buffer of the frame's size to decode into (a reader recycling the buffers of
+        frames it no longer needs allocates nothing per frame, so its memory cannot fragment)."""
+        self.advance(index)
+        return self._decode_next(index, out)
+
+    def _decode_next(self, index: int, out: np.ndarray | None = None) -> np.ndarray:
         import cv2
 
-        ok, frame = self._cap.read()
+        ok, frame = self._cap.read(out) if out is not None else self._cap.read()
         if not ok or frame is None:
             self._pos = -1  # the decoder state is unknown now: seek before the next read
             self._verify_seek = False
@@ -156,7 +159,7 @@ class VideoSource(FrameSource):
                 self.seek_exact = False
                 self._pos = -1
                 self._grab_from_start(index)
-                return self._decode_next(index)
+                return self._decode_next(index, out)
         self.frames_read += 1
         self._pos = index + 1
         if frame.ndim == 2:

@@ -10,7 +10,10 @@ windows ``[lo, hi]`` in order of ``lo`` and
   frames (plus the overlap with the next) is ever held, whatever the length,
 * reaches a window the cheapest way the container allows: files of frames read
   any frame directly; a video grabs forward over short gaps and seeks over long
-  ones (:meth:`abc_memory.sources.video.VideoSource.advance`, seeks checked).
+  ones (:meth:`abc_memory.sources.video.VideoSource.advance`, seeks checked),
+* decodes a video's frames into the buffers of frames it has dropped (when no one
+  else holds them), so an hour of windows allocates about one window of frames
+  in all and memory cannot fragment into a second window's worth.
 
 Damage is local where the container allows it. A frame file that does not decode
 is missing from its windows (``failed``), like a frame a subsampled folder lacks
@@ -22,12 +25,16 @@ The caller decides what an event with missing frames is worth
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from abc_memory.sources.base import FrameSource, FrameSourceError
+
+#: buffers of dropped frames kept for decoding into (one window's worth at the default settings)
+SPARE_BUFFERS = 64
 
 
 @dataclass
@@ -82,6 +89,7 @@ class WindowReader:
         self.damage: FrameSourceError | None = None
         self.stats = ReadStats()
         self._video_counts = (0, 0, 0)
+        self._spare: list[np.ndarray] = []  # buffers of dropped frames, decoded into again (videos)
 
     def _present(self, lo: int, hi: int) -> np.ndarray:
         a = int(np.searchsorted(self._indices, lo))
@@ -96,7 +104,11 @@ class WindowReader:
         self._last_lo = lo
         t0 = time.perf_counter()
         for k in [k for k in self._held if k < lo]:
-            del self._held[k]
+            img = self._held.pop(k)
+            # nobody else holds it (this name and getrefcount's argument only): decode a later frame into it
+            if sys.getrefcount(img) <= 2 and len(self._spare) < SPARE_BUFFERS:
+                self._spare.append(img)
+            del img
         for k in [k for k in self._failed if k < lo]:
             del self._failed[k]
         want = self._present(lo, hi).tolist()
@@ -131,7 +143,11 @@ class WindowReader:
     def _decode(self, index: int) -> np.ndarray:
         read_next = getattr(self.source, "read_next", None)
         if read_next is not None:
-            return read_next(index)
+            out = self._spare.pop() if self._spare else None
+            img = read_next(index, out)
+            if out is not None and img is not out and len(self._spare) < SPARE_BUFFERS:
+                self._spare.append(out)  # another size (a damaged stream): keep it for later
+            return img
         return self.source.read(index)
 
     def _sync_video_counts(self) -> None:
@@ -143,6 +159,31 @@ class WindowReader:
             self._video_counts = now
 
     def release(self) -> None:
-        """Drop every held frame (the end of a source)."""
+        """Drop every held frame (the end of a source) and give their memory back to the system."""
         self._held.clear()
         self._failed.clear()
+        self._spare.clear()
+        trim_heap()
+
+
+def trim_heap() -> None:
+    """Return freed heap memory to the system (glibc's ``malloc_trim``; a no-op elsewhere).
+
+    glibc keeps freed frame buffers in its heap, where a commit that follows would
+    allocate on top of them: one window of frames more in the peak, on some runs and
+    not others. Long-running data workers trim for the same reason (Dask's do)."""
+    global _libc
+    if _libc is None:
+        import ctypes
+        import ctypes.util
+
+        try:
+            _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            _libc.malloc_trim.argtypes = [ctypes.c_size_t]
+        except (OSError, AttributeError):
+            _libc = False
+    if _libc:
+        _libc.malloc_trim(0)
+
+
+_libc = None
