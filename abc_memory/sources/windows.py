@@ -128,8 +128,8 @@ class WindowReader:
                 img = self._decode(k)
             except FrameSourceError as exc:
                 failed[k] = self._failed[k] = exc
-                if not self.source.random_access:
-                    self.damaged_from, self.damage = k, exc
+                if not self.source.random_access:  # where the decoder failed (a grab may fail before k)
+                    self.damaged_from, self.damage = exc.frame if exc.frame is not None else k, exc
                 continue
             out[k] = self._held[k] = img
             self.stats.frames_decoded += 1

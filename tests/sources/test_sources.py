@@ -456,3 +456,47 @@ def test_lenient_png_only_for_checksum_damage():
     assert lenient and np.array_equal(out, img)
     with pytest.raises(ValueError):
         decode_image(b"\x89PNG\r\n\x1a\n" + b"\x00" * 20)
+
+
+def test_window_reader_reads_each_frame_once_and_recycles_only_unheld_buffers(tmp_path):
+    from abc_memory.sources.windows import WindowReader
+
+    vw = cv2.VideoWriter(str(tmp_path / "v.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (160, 96))
+    for i in range(200):
+        vw.write(_stamped(i))
+    vw.release()
+    src = open_source(tmp_path / "v.mp4")
+    reader = WindowReader(src)
+    kept = None
+    for lo, hi in [(10, 20), (15, 30), (100, 110), (105, 140), (190, 199)]:
+        win = reader.window(lo, hi)
+        assert win.indices() == list(range(lo, hi + 1))
+        assert all(_stamp_of(win[i]) == i for i in win.indices())
+        if lo == 15:
+            kept = (15, win[15])  # the caller still holds a frame of an earlier window
+    assert _stamp_of(kept[1]) == kept[0]  # its buffer was not decoded into
+    # overlapping windows decode their shared frames once; never more than a window is held
+    assert reader.stats.frames_decoded == 11 + 10 + 11 + 30 + 10
+    assert reader.stats.peak_frames_held <= 36
+    with pytest.raises(ValueError, match="in order"):
+        reader.window(0, 5)
+
+
+def test_window_reader_damage_is_local_for_files_and_final_for_a_stream(tmp_path):
+    from abc_memory.sources.windows import WindowReader
+
+    frames = make_frames(12)
+    d = write_folder(tmp_path / "frames", frames, ext=".jpg")
+    (d / "frame_0000000004.jpg").write_bytes(b"not a jpeg")
+    (d / "frame_0000000008.jpg").unlink()
+    win = WindowReader(open_source(d)).window(2, 9)
+    assert win.indices() == [2, 4, 5, 6, 8, 9] and list(win.failed) == [3] and win.absent == [7]
+    avi = write_video(tmp_path / "v.avi", make_frames(40), fourcc="MJPG")
+    data = avi.read_bytes()
+    avi.write_bytes(data[: len(data) // 2])
+    reader = WindowReader(open_source(avi))
+    first = reader.window(0, 5)
+    later = reader.window(30, 35)
+    assert first.indices() == list(range(6)) and not later.frames
+    assert reader.damaged_from is not None and reader.damaged_from <= 30
+    assert all(e.frame == reader.damaged_from for e in later.failed.values())
