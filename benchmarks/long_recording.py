@@ -239,7 +239,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per-category", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="1 and 2 minutes only, no HD (a smoke run)")
     ap.add_argument("--name", default="long_recording")
+    ap.add_argument("--render", action="store_true",
+                    help="measure nothing: recompute the goals and the Markdown from the saved results JSON")
     args = ap.parse_args(argv)
+    if args.render:
+        path = ROOT / "benchmarks" / "results" / f"{args.name}.json"
+        res = json.loads(path.read_text())
+        res["goals"] = goals(res["rows"])
+        res["rendered_at_commit"] = commit()  # the figures stay those of res["commit"]
+        write_results(args.name, res, render_md(res))
+        print((ROOT / "benchmarks" / "results" / f"{args.name}.md").read_text())
+        return 0
     if args.quick:
         args.minutes, args.hd_minutes, args.builtin_minutes, args.name = [1, 2], 0.0, [1], args.name + "_quick"
     work = WORK / "long_recording" / f"seed{args.seed}"
@@ -315,8 +325,10 @@ def goals(rows: list[dict]) -> dict:
             a, b = pick(lo, every, det), pick(hi, every, det)
             if a and b and a is not b:
                 ratio = round(b["peak_rss_mb"] / a["peak_rss_mb"], 3)
+                # the goal is set for one grasp every 30 s; the 5 s figures are asked for with no goal
+                goal = GOALS["rss_ratio_30_over_1"] if every == 30 else None
                 out[f"rss_{hi:g}min_over_{lo:g}min_every{every:g}s_{det}"] = {
-                    "goal": GOALS["rss_ratio_30_over_1"], "got": ratio, "met": ratio <= GOALS["rss_ratio_30_over_1"]}
+                    "goal": goal, "got": ratio, "met": None if goal is None else ratio <= goal}
     worst = max((r["peak_rss_mb"] for r in sd), default=0)
     out["peak_rss_mb_456x256"] = {"goal": GOALS["rss_mb_max"], "got": worst, "met": worst <= GOALS["rss_mb_max"]}
     hd = [r for r in rows if r["width"] == 1920]
@@ -362,6 +374,9 @@ def render_md(r: dict) -> str:
     lines += ["", "## Goals", ""]
     for k, g in r["goals"].items():
         if k.startswith("quality_"):
+            continue
+        if g["goal"] is None:
+            lines.append(f"- {k}: {g['got']} (reported, no goal)")
             continue
         lines.append(f"- {k}: {g['got']} (goal {'<=' if isinstance(g['goal'], float) else ''} {g['goal']}) "
                      f"{'met' if g['met'] else 'NOT met'}")
