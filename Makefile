@@ -1,20 +1,21 @@
 # Two commands do all the set-up on a fresh machine:
 #   make demo   - the end-to-end demo on synthetic data (writes demo_out/)
 #   make test   - the test suite
-# Both create .venv, install torch 2.13.0 (CPU) first and then the project.
+# Both create .venv, install torch 2.13.0 (CPU) first and then the project,
+# at the exact versions of constraints.txt (refresh them with `make lock`).
 
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all lint demo bench clean
+.PHONY: install test test-all lint demo bench clean lock wheel-smoke
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -27,6 +28,24 @@ test-all: $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check --no-cache .
+	$(BIN)/python tools/check_imports.py
+
+# The wheel, installed (not editable) into a fresh venv, on a small store: what a user of `pip install` gets.
+wheel-smoke: $(STAMP)
+	bash tools/wheel_smoke.sh $(PYTHON) $(BIN)/python
+
+# Newest versions pyproject.toml allows, frozen into constraints.txt (then run `make test` and commit).
+lock:
+	rm -rf .lock-venv
+	$(PYTHON) -m venv .lock-venv
+	.lock-venv/bin/python -m pip install -q --upgrade pip
+	.lock-venv/bin/python -m pip install -q torch==2.13.0
+	.lock-venv/bin/python -m pip install -q -e '.[dev]'
+	.lock-venv/bin/pip freeze --exclude-editable > .lock-freeze.txt
+	{ sed -n '1,2p' constraints.txt; sed 's/^torch==\([0-9.]*\)+cpu$$/torch==\1/' .lock-freeze.txt; } > constraints.txt.new
+	mv constraints.txt.new constraints.txt
+	rm -f .lock-freeze.txt
+	rm -rf .lock-venv
 
 demo: $(STAMP)
 	$(BIN)/robo-abc demo --out demo_out
@@ -42,4 +61,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/long_recording.py
 
 clean:
-	rm -rf $(VENV) demo_out benchmarks/work .pytest_cache .ruff_cache
+	rm -rf $(VENV) demo_out benchmarks/work .pytest_cache .ruff_cache dist build

@@ -37,6 +37,7 @@ from abc_memory.contact.config import BuildConfig, config_hash
 from abc_memory.contact.events import find_events
 from abc_memory.errors import InputError, UserError
 from abc_memory.sources import is_media_file
+from abc_memory.store.categories import category_name
 
 __all__ = [
     "BuildConfig",
@@ -91,6 +92,8 @@ class ClipResult:
     reasons: dict[str, int] = field(default_factory=dict)
     #: category -> records over every batch (one entry unless labelled per event)
     categories: dict[str, int] = field(default_factory=dict)
+    #: the full build config behind ``config_hash`` (what the store keeps in ``meta/configs``)
+    config: dict = field(default_factory=dict, repr=False)
 
     def source_entry(self) -> dict:
         """The row for the store's sources table (counts cover every batch of the source)."""
@@ -270,21 +273,22 @@ def load_labels(path: str | Path) -> dict[str, str]:
     for k, v in items:
         if not isinstance(v, str) or not v.strip():
             raise InputError(f"{p}: category for {k!r} must be a non-empty string")
+        v = category_name(v, InputError)
         k = str(k).strip()
         kp = Path(k).expanduser()
-        labels[str((kp if kp.is_absolute() else base / kp).resolve())] = v.strip().lower()
-        labels.setdefault(k, v.strip().lower())
+        labels[str((kp if kp.is_absolute() else base / kp).resolve())] = v
+        labels.setdefault(k, v)
     return labels
 
 
 def category_for(spec: SourceSpec, category: str | None, labels: dict[str, str] | str | None) -> str:
     """The category of one source; UserError when none is given for it."""
     if category:
-        return category.strip().lower()
+        return category_name(category)
     if labels == "auto":
         cat = spec.gt_category()
         if cat:
-            return cat.strip().lower()
+            return category_name(cat, InputError)
         raise UserError(f"{spec.path}: --labels auto needs a synthetic clip folder with gt.json")
     if isinstance(labels, dict):
         keys = [spec.path, spec.clip_dir]
@@ -459,10 +463,11 @@ def build_clip(
 
         encoder = get_encoder("default")
     spec = path if isinstance(path, SourceSpec) else clip_spec(path)
-    src_category = category.strip().lower() if category is not None else ANNOTATED
+    src_category = category_name(category) if category is not None else ANNOTATED
     t0 = time.perf_counter()
     res = ClipResult([], [], str(spec.path), "", src_category, 0, detector_id(detector), encoder.id,
-                     config_hash(config), labels_hash=labels.hash() if labels is not None else "")
+                     config_hash(config), labels_hash=labels.hash() if labels is not None else "",
+                     config=config.to_dict())
 
     def reject(stage, reason, frame=None, detail="", cat=None) -> None:
         res.reasons[reason] = res.reasons.get(reason, 0) + 1
@@ -669,6 +674,8 @@ def _make_records(pending: list[tuple], res: ClipResult, encoder, config: BuildC
 
 def commit_clip(store, result: ClipResult):
     """Append one source's records, rejects and source row to ``store`` in one transaction."""
+    if result.config and result.config_hash:
+        store.save_config(result.config_hash, result.config)
     return store.append(result.records, rejects=result.rejects, sources=[result.source_entry()])
 
 
@@ -717,6 +724,7 @@ def build_into_store(
     shash = source_hash or _identity(spec.path)[1]
     lhash = labels.hash() if labels is not None else ""
     chash = config_hash(config)
+    store.save_config(chash, config.to_dict())  # before any record that names the hash is committed
     prior = None if rebuild else resume_point(store, source_hash=shash, config_hash=chash, detector=detector,
                                               encoder_id=encoder.id, labels_hash=lhash)
     totals = {"added": 0, "skipped": 0, "batches": 0, "resumed_from": int(prior["upto_frame"]) if prior else 0}
@@ -737,7 +745,7 @@ def build_into_store(
         totals["batches"] += 1
 
     res_uri, events_total, done_counts = [None], [0], [0, 0]
-    cat_label = category.strip().lower() if category is not None else ANNOTATED
+    cat_label = category_name(category) if category is not None else ANNOTATED
 
     def tracking_progress(stage, done, total):
         if stage == "events":
@@ -842,6 +850,7 @@ def build(
     enc = get_encoder(encoder, encoder_path)
     store = MemoryStore.create(store_root, encoder_id=enc.id, embedding_dim=enc.dim)
     chash = config_hash(config)
+    store.save_config(chash, config.to_dict())  # also when every source is already built (older stores)
     done = set() if rebuild else _built_keys(store, detector)
     summary = BuildSummary(store=str(store.root), encoder_id=enc.id)
     reasons: Counter[str] = Counter()

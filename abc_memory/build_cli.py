@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import argparse
 
+from abc_memory.config import add_config_args
+
 
 def register(subparsers) -> None:
     b = subparsers.add_parser(
@@ -45,10 +47,11 @@ def register(subparsers) -> None:
                    "default to their own detections.jsonl / detections.pkl")
     b.add_argument("--encoder", choices=("default", "clip"), default="default", help="image encoder (default: default)")
     b.add_argument("--encoder-path", metavar="DIR", help="local folder with the CLIP weights (for --encoder clip)")
-    b.add_argument("--seed", type=int, default=0, help="seed of the point sampling (default 0)")
+    b.add_argument("--seed", type=int, default=None, help="seed of the point sampling (default 0; = build.seed)")
     b.add_argument("--rebuild", action="store_true", help="build sources again even if already in the store")
     b.add_argument("--no-progress", action="store_true", help="no progress bar")
     b.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_config_args(b, ["build"])
     b.set_defaults(func=run_build)
 
     i = subparsers.add_parser(
@@ -71,8 +74,13 @@ def run_build(args: argparse.Namespace) -> int:
 
     from rich.console import Console
 
-    from abc_memory.build import BuildConfig, build, open_annotations
+    from abc_memory.build import build, open_annotations
+    from abc_memory.config import from_args
     from abc_memory.errors import UserError
+
+    config = from_args(args, "build")  # [build] of --config, then --set, then --seed
+    if args.seed is not None:
+        config = config.with_seed(args.seed)
 
     if not args.annotations and (args.nouns or args.noun_classes or args.video_column):
         raise UserError("--nouns, --noun-classes and --video-column go with --annotations")
@@ -93,7 +101,7 @@ def run_build(args: argparse.Namespace) -> int:
         detections=args.detections,
         encoder=args.encoder,
         encoder_path=args.encoder_path,
-        config=BuildConfig(seed=args.seed),
+        config=config,
         progress=not args.no_progress and not args.json,
         rebuild=args.rebuild,
     )

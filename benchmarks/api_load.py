@@ -190,7 +190,7 @@ def main(argv=None) -> int:
     base = f"http://127.0.0.1:{port}"
     log = open(work / "server.log", "w")
     proc = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from abc_memory.cli import main; sys.exit(main(sys.argv[1:]))",
+        [sys.executable, "-c", "import sys; from robo_abc.cli import main; sys.exit(main(sys.argv[1:]))",
          "serve", "--store", str(store), "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning"],
         cwd=str(ROOT), stdout=log, stderr=subprocess.STDOUT, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)},
     )

@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from abc_memory.detections.builtin import BuiltinDetector, BuiltinDetectorConfig
-    from abc_memory.detections.jsonl import load_jsonl
+    from abc_memory.detections.loaders import load_jsonl
     from abc_memory.sources import open_source
 
     root = args.clips

@@ -33,18 +33,18 @@ Why it is shaped like this:
   runner itself from its parameters, so a scheduled deployment can pick it too.
 """
 
-from __future__ import annotations
-
+# No ``from __future__ import annotations`` here: Prefect builds each flow's parameter model from
+# these annotations, and a deployment's runner could not resolve the string "BuildConfig | dict".
 import hashlib
-import os
 import time
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 from prefect import flow, task
 
+from abc_memory.contact.config import BuildConfig
 from abc_memory.errors import InputError, UserError
 
 RUNNERS = ("threads", "processes", "dask")
@@ -97,13 +97,29 @@ def discover_videos(inbox: str | Path, *, settle_seconds: float = 0.0, now: floa
     return sorted((job(s, None) for s in specs if not _hidden(s.path)), key=lambda j: j["path"])
 
 
-def discover_inbox(inbox: str | Path, *, settle_seconds: float = 0.0, now: float | None = None) -> list[dict]:
+def _warn(text: str) -> None:
+    """A warning in the flow run's log (or Python's, outside a run)."""
+    try:
+        from prefect import get_run_logger
+
+        get_run_logger().warning(text)
+    except Exception:  # noqa: BLE001 - no run context: not inside a flow
+        import logging
+
+        logging.getLogger("robo_abc.flows").warning(text)
+
+
+def discover_inbox(inbox: str | Path, *, settle_seconds: float = 0.0, now: float | None = None,
+                   strict: bool = False) -> list[dict]:
     """Videos of an inbox laid out as ``<inbox>/<category>/<video>``, sorted; hidden entries are skipped.
 
     A ``<video>`` is whatever ``abc_memory.build.resolve_sources`` accepts: a video
     or MCAP file, an EPIC frame folder, a synthetic clip folder (video plus its
     detections sidecar), or folders of those. Entries modified less than
     ``settle_seconds`` ago are left for the next run (a copy still in progress).
+    A ``<category>`` folder whose name is not a category name is an error with
+    ``strict`` (the command line checks before a run) and otherwise left out with
+    a warning, so one badly named folder does not stop a scheduled run.
     """
     from abc_memory.build import resolve_sources
     from abc_memory.sources import is_media_file
@@ -114,6 +130,13 @@ def discover_inbox(inbox: str | Path, *, settle_seconds: float = 0.0, now: float
     now = time.time() if now is None else now
     jobs = []
     for cat_dir in sorted(p for p in inbox.iterdir() if p.is_dir() and not _hidden(p)):
+        try:
+            validate_category(cat_dir.name)
+        except UserError as exc:
+            if strict:
+                raise UserError(f"inbox {inbox}: folder {cat_dir.name!r}: {exc}") from None
+            _warn(f"inbox folder {cat_dir} left out: {exc}")
+            continue
         entries = [p for p in sorted(cat_dir.iterdir()) if not _hidden(p)]
         if settle_seconds:
             entries = [p for p in entries if now - _newest_mtime(p) >= settle_seconds]
@@ -412,33 +435,27 @@ def result_storage_slug(store_root: str | Path, results_dir: str = RESULTS_DIR) 
     return f"local-file-system/{name}"
 
 
-def _replace_fields(obj, overrides: dict, where: str):
-    from dataclasses import is_dataclass
+def flow_config_from(value: FlowConfig | dict | None, **fields) -> FlowConfig:
+    """The flow run's ``FlowConfig`` (typed, or its JSON form), with the fields given as parameters on top."""
+    from dataclasses import replace
 
-    known = {f.name for f in fields(obj)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise UserError(f"unknown build config field(s) {', '.join(where + k for k in unknown)}; "
-                        f"known: {', '.join(sorted(known))}")
-    changes = {}
-    for k, v in overrides.items():
-        cur = getattr(obj, k)
-        if is_dataclass(cur) and isinstance(v, dict):
-            changes[k] = _replace_fields(cur, v, f"{where}{k}.")
-        else:
-            changes[k] = tuple(v) if isinstance(cur, tuple) and isinstance(v, list) else v
-    return replace(obj, **changes)
+    from abc_memory.config import make_config
+
+    fc = value if isinstance(value, FlowConfig) else make_config(FlowConfig, value or {}, "flows")
+    given = {k: v for k, v in fields.items() if v is not None}
+    return replace(fc, **given) if given else fc
 
 
-def build_config_from(overrides: dict | None):
-    """``BuildConfig`` with field overrides, nested sections as dicts (flow parameters must be JSON).
+def build_config_from(value: BuildConfig | dict | None) -> BuildConfig:
+    """The typed build config of a flow run: a ``BuildConfig``, or its JSON form (a deployment's
+    parameters, a partial table like a config file's ``[build]``), validated by :mod:`abc_memory.config`."""
+    if value is None:
+        return BuildConfig()
+    if isinstance(value, BuildConfig):
+        return value
+    from abc_memory.config import make_config
 
-    ``{"seed": 1, "postprocess": {"n_points": 5}}`` changes ``seed`` and ``postprocess.n_points``.
-    """
-    from abc_memory.build import BuildConfig
-
-    cfg = BuildConfig()
-    return _replace_fields(cfg, overrides, "") if overrides else cfg
+    return make_config(BuildConfig, value, "build")
 
 
 # ---------------------------------------------------------------- running a set of jobs
@@ -455,7 +472,7 @@ def _failed_summary(j: dict, state) -> dict:
 
 
 def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | None, detector: str,
-             detections_path: str | None, encoder: str, encoder_path: str | None, build_config: dict | None,
+             detections_path: str | None, encoder: str, encoder_path: str | None, build_config: BuildConfig | dict | None,
              flow_config: FlowConfig, flow_label: str, inbox: str | None = None, rebuild: bool = False,
              annotations: dict | None = None, batch_events: int = 64) -> dict:
     """Submit one build task per job to the chosen runner, wait, then report. Called inside a flow run."""
@@ -486,7 +503,8 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
             video_labels(j["path"], j.get("clip_dir"), annotations)
     enc = load_encoder(encoder, encoder_path)
     store_root = str(Path(store).resolve())
-    MemoryStore.create(store_root, encoder_id=enc.id, embedding_dim=enc.dim)
+    MemoryStore.create(store_root, encoder_id=enc.id, embedding_dim=enc.dim).save_config(
+        config_hash(cfg), cfg.to_dict())  # kept even when every video is cached or already in the store
     t = build_video_task.with_options(
         cache_key_fn=video_cache_key,
         result_storage=result_storage_slug(store_root, flow_config.results_dir),
@@ -544,17 +562,19 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
 @flow(name="robo-abc-build-memory")
 def build_memory_flow(inbox: str, store: str, runner: str = "threads", dask_address: str | None = None,
                       detector: str = "builtin", detections: str | None = None, encoder: str = "default",
-                      encoder_path: str | None = None, build_config: dict | None = None,
-                      workers: int = FlowConfig.workers, settle_seconds: float = FlowConfig.settle_seconds,
-                      retries: int = FlowConfig.retries, retry_backoff_s: float = FlowConfig.retry_backoff_s,
-                      rebuild: bool = False, annotations: dict | None = None, batch_events: int = 64) -> dict:
+                      encoder_path: str | None = None, build_config: BuildConfig | dict | None = None,
+                      flow_config: FlowConfig | dict | None = None, workers: int | None = None,
+                      settle_seconds: float | None = None, retries: int | None = None,
+                      retry_backoff_s: float | None = None, rebuild: bool = False, annotations: dict | None = None,
+                      batch_events: int = 64) -> dict:
     """Build every new or changed video of ``<inbox>/<category>/<video>`` into the store.
 
     With ``annotations`` (``{"path", "nouns", "noun_classes", "video_column"}``) the inbox may hold videos in
     any layout and each contact event takes the category of its annotated segment. ``rebuild`` ignores the
     cache and the store's sources table (records are still deduplicated by id).
     """
-    fc = FlowConfig(workers=workers, settle_seconds=settle_seconds, retries=retries, retry_backoff_s=retry_backoff_s)
+    fc = flow_config_from(flow_config, workers=workers, settle_seconds=settle_seconds, retries=retries,
+                          retry_backoff_s=retry_backoff_s)
     if annotations:
         jobs = discover_videos(inbox, settle_seconds=fc.settle_seconds)
     else:
@@ -569,9 +589,9 @@ def build_memory_flow(inbox: str, store: str, runner: str = "threads", dask_addr
 @flow(name="robo-abc-add-category")
 def add_category_flow(name: str, sources: list[str], store: str, runner: str = "threads",
                       dask_address: str | None = None, detector: str = "builtin", detections: str | None = None,
-                      encoder: str = "default", encoder_path: str | None = None, build_config: dict | None = None,
-                      workers: int = FlowConfig.workers, retries: int = FlowConfig.retries,
-                      retry_backoff_s: float = FlowConfig.retry_backoff_s, rebuild: bool = False,
+                      encoder: str = "default", encoder_path: str | None = None, build_config: BuildConfig | dict | None = None,
+                      flow_config: FlowConfig | dict | None = None, workers: int | None = None,
+                      retries: int | None = None, retry_backoff_s: float | None = None, rebuild: bool = False,
                       batch_events: int = 64) -> dict:
     """Add one category's memories from the given videos; other categories' files are never written.
 
@@ -580,7 +600,7 @@ def add_category_flow(name: str, sources: list[str], store: str, runner: str = "
     """
     category = validate_category(name)
     jobs = jobs_from_paths(sources, category)
-    fc = FlowConfig(workers=workers, retries=retries, retry_backoff_s=retry_backoff_s)
+    fc = flow_config_from(flow_config, workers=workers, retries=retries, retry_backoff_s=retry_backoff_s)
     return run_jobs(jobs, store=store, runner=runner, dask_address=dask_address, detector=detector,
                     detections_path=detections, encoder=encoder,
                     encoder_path=encoder_path, build_config=build_config, flow_config=fc,
@@ -588,8 +608,7 @@ def add_category_flow(name: str, sources: list[str], store: str, runner: str = "
 
 
 def validate_category(name: str) -> str:
-    """A category name usable as a folder (``memory/category=<name>``)."""
-    cat = str(name).strip().lower()
-    if not cat or cat.startswith(".") or any(c in cat for c in "/\\=\0" + os.sep) or cat != cat.strip("-"):
-        raise UserError(f"invalid category name {name!r}: use letters, digits, '_' or '-'")
-    return cat
+    """A category name usable as a folder (``memory/category=<name>``): the store's one rule."""
+    from abc_memory.store.categories import category_name
+
+    return category_name(name)

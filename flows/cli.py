@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 
+from abc_memory.config import add_config_args
+
 
 def _common(p: argparse.ArgumentParser, *, json_flag: bool = True, annotations: bool = True) -> None:
     p.add_argument("--store", required=True, metavar="DIR", help="memory store root (created if missing)")
@@ -17,15 +19,17 @@ def _common(p: argparse.ArgumentParser, *, json_flag: bool = True, annotations: 
     p.add_argument("--dask-address", metavar="ADDR",
                    help="scheduler of an existing Dask cluster, e.g. tcp://10.0.0.5:8786 (with --runner dask; "
                    "default: a LocalCluster of --workers workers)")
-    p.add_argument("--workers", type=int, default=2, help="parallel tasks / LocalCluster workers (default 2)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel tasks / LocalCluster workers (default 2; = flows.workers)")
     p.add_argument("--detector", choices=("builtin", "jsonl", "hoa"), default="builtin",
                    help="hand-object detections: built-in detector, or each clip's JSONL / EPIC HOA file")
     p.add_argument("--detections", metavar="PATH",
                    help="detections file or folder (default: the clip folder's detections.jsonl / .pkl)")
     p.add_argument("--encoder", choices=("default", "clip"), default="default", help="image encoder")
     p.add_argument("--encoder-path", metavar="DIR", help="local folder with the CLIP weights (for --encoder clip)")
-    p.add_argument("--seed", type=int, default=None, help="seed of the point sampling (default: BuildConfig's)")
-    p.add_argument("--retries", type=int, default=3, help="retries of a video that failed with an I/O error")
+    p.add_argument("--seed", type=int, default=None, help="seed of the point sampling (default 0; = build.seed)")
+    p.add_argument("--retries", type=int, default=None,
+                   help="retries of a video that failed with an I/O error (default 3; = flows.retries)")
     p.add_argument("--rebuild", action="store_true",
                    help="build every video again, ignoring the cache (records are still deduplicated by id)")
     p.add_argument("--batch-events", type=int, default=64, metavar="N",
@@ -43,6 +47,7 @@ def _common(p: argparse.ArgumentParser, *, json_flag: bool = True, annotations: 
         p.add_argument("--video-column", metavar="NAME", help="with --annotations: the column naming the video")
     if json_flag:
         p.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    add_config_args(p, ["build", "flows"])
 
 
 def register(subparsers) -> None:
@@ -57,8 +62,9 @@ def register(subparsers) -> None:
                          description="Build <inbox>/<category>/<video> into the store, once.")
     run.add_argument("--inbox", required=True, metavar="DIR", help="folder laid out as <inbox>/<category>/<video>")
     _common(run)
-    run.add_argument("--settle", type=float, default=0.0, metavar="SECONDS",
-                     help="skip entries modified less than this long ago (still being copied)")
+    run.add_argument("--settle", type=float, default=None, metavar="SECONDS",
+                     help="skip entries modified less than this long ago (still being copied; default 0; "
+                     "= flows.settle_seconds)")
     run.set_defaults(func=cmd_run)
 
     add = sub.add_parser("add-category", help="add one category's memories; other categories stay untouched",
@@ -77,12 +83,15 @@ def register(subparsers) -> None:
     when.add_argument("--cron", metavar="EXPR", help='cron schedule, e.g. "*/5 * * * *"')
     when.add_argument("--interval", type=float, metavar="SECONDS", help="run every SECONDS")
     serve.add_argument("--name", default="robo-abc-inbox", help="deployment name (default robo-abc-inbox)")
-    serve.add_argument("--settle", type=float, default=5.0, metavar="SECONDS",
-                       help="skip entries modified less than this long ago (default 5)")
+    serve.add_argument("--settle", type=float, default=None, metavar="SECONDS",
+                       help="skip entries modified less than this long ago (default 5 here; = flows.settle_seconds)")
     _common(serve, json_flag=False)
     serve.set_defaults(func=cmd_serve)
     flows.set_defaults(func=lambda args: (flows.print_help(), 0)[1])
 
+
+# A scheduled inbox is copied into while it is watched: entries this fresh wait for the next run.
+SERVE_SETTLE_S = 5.0
 
 # A one-off run with no PREFECT_API_URL starts Prefect's ephemeral API; on a busy machine that takes a while.
 EPHEMERAL_STARTUP_TIMEOUT_S = "90"
@@ -96,13 +105,29 @@ def _prefect_env() -> None:
 
 
 def _options(args) -> dict:
+    """The flow's parameters from the command line: [build] and [flows] of --config / --set, then the flags."""
+    from abc_memory.config import from_args
     from abc_memory.errors import UserError
 
     _prefect_env()
-    if args.workers < 1:
-        raise UserError(f"--workers must be at least 1, got {args.workers}")
-    if args.retries < 0:
-        raise UserError(f"--retries must be 0 or more, got {args.retries}")
+    build_config = from_args(args, "build")
+    if args.seed is not None:
+        build_config = build_config.with_seed(args.seed)
+    fc = from_args(args, "flows")
+    if args.workers is not None or args.retries is not None:
+        from dataclasses import replace
+
+        fc = replace(fc, **{k: v for k, v in (("workers", args.workers), ("retries", args.retries))
+                            if v is not None})
+    if fc.workers < 1:
+        raise UserError(f"--workers must be at least 1, got {fc.workers}")
+    if fc.retries < 0:
+        raise UserError(f"--retries must be 0 or more, got {fc.retries}")
+    settle = getattr(args, "settle", None)
+    if settle is not None:
+        if settle < 0:
+            raise UserError(f"--settle must be 0 or more, got {settle}")
+        fc = replace_settle(fc, settle)
     if args.dask_address and args.runner != "dask":
         raise UserError("--dask-address needs --runner dask")
     if args.batch_events < 1:
@@ -110,8 +135,7 @@ def _options(args) -> dict:
     opts = {
         "runner": args.runner, "dask_address": args.dask_address, "detector": args.detector,
         "detections": args.detections, "encoder": args.encoder, "encoder_path": args.encoder_path,
-        "build_config": {"seed": args.seed} if args.seed is not None else None,
-        "workers": args.workers, "retries": args.retries, "rebuild": args.rebuild,
+        "build_config": build_config, "flow_config": fc, "rebuild": args.rebuild,
         "batch_events": args.batch_events,
     }
     annotations = getattr(args, "annotations", None)
@@ -128,6 +152,12 @@ def _options(args) -> dict:
         load_annotations(spec)  # a bad file is one line here, not a failed flow run
         opts["annotations"] = spec
     return opts
+
+
+def replace_settle(fc, seconds: float):
+    from dataclasses import replace
+
+    return replace(fc, settle_seconds=float(seconds))
 
 
 def _preflight(store: str, options: dict) -> None:
@@ -191,12 +221,11 @@ def _call_flow(flow_fn, **params) -> dict:
 
 
 def cmd_run(args) -> int:
-    from abc_memory.errors import UserError
     from flows.build_flow import build_memory_flow, discover_inbox, discover_videos
 
     opts = _options(args)
     # InputError for a missing inbox, before any flow run (with annotations: any layout)
-    jobs = (discover_videos if opts.get("annotations") else discover_inbox)(args.inbox)
+    jobs = discover_videos(args.inbox) if opts.get("annotations") else discover_inbox(args.inbox, strict=True)
     if opts.get("annotations"):
         from abc_memory.build import clip_spec, source_names_of
         from flows.build_flow import load_annotations, video_labels
@@ -205,10 +234,8 @@ def cmd_run(args) -> int:
         ann.check_known([source_names_of(clip_spec(j["path"])) for j in jobs])
         for j in jobs:
             video_labels(j["path"], j.get("clip_dir"), opts["annotations"])
-    if args.settle < 0:
-        raise UserError(f"--settle must be 0 or more, got {args.settle}")
     _preflight(args.store, opts)
-    result = _call_flow(build_memory_flow, inbox=args.inbox, store=args.store, settle_seconds=args.settle, **opts)
+    result = _call_flow(build_memory_flow, inbox=args.inbox, store=args.store, **opts)
     return _print_result(result, args.json)
 
 
@@ -224,14 +251,18 @@ def cmd_add_category(args) -> int:
 
 
 def cmd_serve(args) -> int:
+    from abc_memory.config import given_fields
     from abc_memory.errors import UserError
+    from flows.build_flow import discover_inbox
     from flows.schedule import schedule_kwargs, serve_inbox
 
     opts = _options(args)
     if opts.pop("rebuild"):
         raise UserError("--rebuild would rebuild the whole inbox on every scheduled run; use `flows run --rebuild`")
+    if args.settle is None and "settle_seconds" not in given_fields(args, "flows"):
+        opts["flow_config"] = replace_settle(opts["flow_config"], SERVE_SETTLE_S)
     schedule_kwargs(args.cron, args.interval)
+    discover_inbox(args.inbox, strict=True)  # a badly named folder is named now, not in every scheduled run
     _preflight(args.store, opts)
-    serve_inbox(args.inbox, args.store, cron=args.cron, interval=args.interval, name=args.name,
-                settle_seconds=args.settle, **opts)
+    serve_inbox(args.inbox, args.store, cron=args.cron, interval=args.interval, name=args.name, **opts)
     return 0

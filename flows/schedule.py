@@ -43,8 +43,13 @@ def deployment_parameters(inbox: str | Path, store: str | Path, **options) -> di
     inbox, store = Path(inbox).resolve(), Path(store).resolve()
     if not inbox.is_dir():
         raise UserError(f"inbox {inbox} is not a folder (expected <inbox>/<category>/<video>)")
+    import dataclasses
+
+    from abc_memory.config import to_dict
+
     params = {"inbox": str(inbox), "store": str(store)}
-    params.update({k: v for k, v in options.items() if v is not None})
+    # a typed config is stored in its JSON form; each run validates it back (flows.build_flow.build_config_from)
+    params.update({k: to_dict(v) if dataclasses.is_dataclass(v) else v for k, v in options.items() if v is not None})
     return params
 
 

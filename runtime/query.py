@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -30,6 +30,12 @@ from abc_memory.errors import StoreError, UserError
 @dataclass(frozen=True)
 class QueryConfig:
     """Parameters of the query, the paper's values as defaults."""
+
+    PAPER: ClassVar[dict[str, str]] = {
+        "top_k": "k = 5 (Table 4)",
+        "selection": "the memory with the highest correspondence similarity",
+        "snap_to_mask": "false (the switch is not in the paper)",
+    }
 
     top_k: int = 5  # memories retrieved (the paper's Table 4 picks k = 5)
     crop_margin: float = 0.1  # box grown by this fraction per side: the memory crops' margin (PostprocessConfig)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from abc_memory.config import add_config_args
+
 
 def parse_box(text: str) -> tuple[float, float, float, float]:
     parts = [p for p in text.replace(" ", ",").split(",") if p]
@@ -26,25 +28,58 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
                    help="local CLIP ViT-B/32 folder, needed when the store holds CLIP embeddings")
 
 
-def make_backend(name: str, dift_path=None):
+QUERY_STAGES = ["query", "correspondence", "dift"]  # the config tables a query reads (abc_memory.config)
+
+
+def make_backend(name: str, dift_path=None, args=None):
+    """The correspondence backend ``name``, with its ``[correspondence]`` / ``[dift]`` config from ``args``."""
     from abc_memory.errors import UserError
     from runtime.correspondence import get_backend
 
+    config = _stage_config(args, "dift" if name == "dift" else "correspondence")
     if name == "dift":
-        return get_backend("dift", model_path=dift_path) if dift_path else get_backend("dift")
+        opts = {"model_path": dift_path} if dift_path else {}
+        return get_backend("dift", config=config, **opts)
     if dift_path:
         raise UserError("--dift-path is only used with --backend dift")
-    return get_backend(name)
+    return get_backend(name, config=config)
+
+
+def _stage_config(args, stage: str):
+    """The stage's config from ``--config`` / ``--set`` when the command takes them, else None (defaults)."""
+    if args is None or stage not in getattr(args, "config_stages", ()):
+        return None
+    from abc_memory.config import from_args
+
+    return from_args(args, stage)
+
+
+def query_config(args, **shortcuts):
+    """``[query]`` from ``--config`` / ``--set``, then the command's own flags (``--k``) where given."""
+    from dataclasses import replace
+
+    from runtime.query import QueryConfig
+
+    cfg = _stage_config(args, "query") or QueryConfig()
+    given = {k: v for k, v in shortcuts.items() if v is not None}
+    if not given:
+        return cfg
+    try:
+        return replace(cfg, **given)
+    except ValueError as exc:
+        from abc_memory.errors import UserError
+
+        raise UserError(str(exc)) from None
 
 
 def open_query(args, config=None):
-    """An AffordanceQuery over ``args.store`` with the backend and encoder the options name."""
+    """An AffordanceQuery over ``args.store`` with the backend, encoder and configs the options name."""
     from abc_memory.store import MemoryStore
-    from runtime.query import AffordanceQuery, QueryConfig
+    from runtime.query import AffordanceQuery
 
     store = MemoryStore.open(args.store, readonly=True)
-    backend = make_backend(args.backend, getattr(args, "dift_path", None))
-    return AffordanceQuery(store, backend=backend, config=config or QueryConfig(),
+    backend = make_backend(getattr(args, "backend", "default"), getattr(args, "dift_path", None), args)
+    return AffordanceQuery(store, backend=backend, config=config or query_config(args),
                            encoder_path=getattr(args, "encoder_path", None))
 
 
@@ -162,12 +197,11 @@ def cmd_query(args) -> int:
     import json
     from pathlib import Path
 
-    from runtime.query import QueryConfig
-
     rgb = read_image(args.image)
     mask = read_mask(args.mask) if args.mask else None
-    q = open_query(args, QueryConfig(top_k=args.k))
-    answer = q.query(rgb, box=args.box, mask=mask, category=args.category, k=args.k, return_maps=bool(args.out))
+    q = open_query(args, query_config(args, top_k=args.k))
+    answer = q.query(rgb, box=args.box, mask=mask, category=args.category, k=q.config.top_k,
+                     return_maps=bool(args.out))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         render_answer(rgb, answer, q.store, args.out)
@@ -195,8 +229,9 @@ def register(subparsers) -> None:
     g.add_argument("--box", type=parse_box, metavar="x1,y1,x2,y2", help="object box in pixels")
     g.add_argument("--mask", metavar="FILE", help="object mask image (non-zero = object), same size as IMAGE")
     p.add_argument("--category", help="object category label (retrieval within it when it is stored)")
-    p.add_argument("--k", type=int, default=5, help="memories to retrieve (default 5, the paper's)")
+    p.add_argument("--k", type=int, default=None, help="memories to retrieve (default 5, the paper's; = query.top_k)")
     add_model_options(p)
+    add_config_args(p, QUERY_STAGES)
     p.add_argument("--out", metavar="FILE.png", help="write the picture of the answer here")
     p.add_argument("--json", action="store_true", help="print the full answer as JSON")
     p.set_defaults(func=cmd_query)

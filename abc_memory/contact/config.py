@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 CROP_FORMATS = ("png", "jpeg")
 FEATURES = ("orb", "sift")
@@ -20,6 +21,9 @@ SKIN_FALLBACKS = ("dilate_then_centre", "dilate_then_reject", "reject")
 @dataclass(frozen=True)
 class EventConfig:
     """Contact events: runs of frames where one hand touches one object."""
+
+    #: defaults that are the paper's (field -> what the paper says); see abc_memory.config.describe
+    PAPER: ClassVar[dict[str, str]] = {"contact_states": "hand-object contact of either kind (Sec. 3.1)"}
 
     # Contact states that count (Shan et al. 2020); the paper uses hand-object contact of either kind.
     contact_states: tuple[str, ...] = ("portable_object", "stationary_object")
@@ -40,6 +44,11 @@ class SkinConfig:
     from hand-box pixels that pass an explicit skin rule, non-skin likelihood from
     object-box pixels outside the hand box. Ranges are the Chai and Ngan 1999 rule.
     """
+
+    PAPER: ClassVar[dict[str, str]] = {"fingertip_quantile": "0: every skin pixel (the switch is not in the paper)"}
+
+    #: defaults that are not the paper's (field -> the paper's rule)
+    DIFFERS: ClassVar[dict[str, str]] = {"amodal_object_box": "false: the object box of F_j as detected"}
 
     cr_range: tuple[int, int] = (133, 173)
     cb_range: tuple[int, int] = (77, 127)
@@ -81,6 +90,8 @@ class SkinConfig:
 class ClearFrameConfig:
     """F_c: the sharpest frame near F_j where the object is whole and unoccluded."""
 
+    PAPER: ClassVar[dict[str, str]] = {"sharpness_tolerance": "0: the sharpest frame of the window"}
+
     # Frames searched before / after F_j (paper: "a window" around F_j, size not given). After the
     # touch the hand moves the object, which a scene homography does not follow, and covers it,
     # so by default F_c is sought before the touch only.
@@ -110,6 +121,9 @@ class ClearFrameConfig:
 class HomographyConfig:
     """Frame-to-frame homographies chained from F_j to F_c (features outside hand boxes)."""
 
+    DIFFERS: ClassVar[dict[str, str]] = {"max_step": "1: frame-to-frame homographies",
+                                         "work_max_side": "features at full resolution"}
+
     feature: str = "orb"
     n_features: int = 500
     # ORB pyramid levels: neighbouring frames differ little in scale, so a short pyramid suffices.
@@ -134,6 +148,12 @@ class HomographyConfig:
 @dataclass(frozen=True)
 class PostprocessConfig:
     """The paper's post-processing: mean of the mapped points, 5 points within 4 px, crop of F_c."""
+
+    PAPER: ClassVar[dict[str, str]] = {"n_points": "5 points (Sec. 3.1)", "radius_px": "within 4 px of the mean (Sec. 3.1)"}
+    DIFFERS: ClassVar[dict[str, str]] = {
+        "object_support": "false: the mean of the mapped points, wherever it lies",
+        "part_coverage": "0: the plain mean of the mapped points",
+    }
 
     n_points: int = 5  # paper
     radius_px: float = 4.0  # paper

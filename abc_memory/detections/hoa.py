@@ -7,14 +7,15 @@ Boxes and offsets are normalised to the frame and scaled here to ``width`` x
 frame source's size to get pixels of your frames). Frame numbers become 0-based.
 The pickle is read by :func:`~abc_memory.detections.hoa_proto.iter_pickled_bytes`,
 which unpickles nothing and admits no opcode a list of bytes does not need, so a
-hostile file fails before anything runs.
+hostile file fails before anything runs. The readers are
+:class:`~abc_memory.detections.track.HoaTrack` (streaming) and
+:func:`~abc_memory.detections.loaders.load_hoa` (a whole file).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from abc_memory.detections.types import FrameDetections
 from abc_memory.errors import InputError
 
 EPIC_WIDTH, EPIC_HEIGHT = 456, 256
@@ -39,14 +40,3 @@ def resolve_hoa_path(path: str | Path, video_id: str | None = None) -> Path:
         f"{path}: no {participant}/{video_id}.pkl (EPIC layout <root>/<participant>/<video_id>.pkl)"
     )
 
-
-def load_hoa(
-    path: str | Path, width: int = EPIC_WIDTH, height: int = EPIC_HEIGHT, video_id: str | None = None
-) -> dict[int, FrameDetections]:
-    """``{frame: FrameDetections}`` in pixels of a ``width`` x ``height`` frame, 0-based frames.
-
-    Everything in memory: for long recordings use :class:`abc_memory.detections.track.HoaTrack`.
-    """
-    from abc_memory.detections.track import HoaTrack
-
-    return {d.frame: d for d in HoaTrack(path, int(width), int(height), video_id=video_id).scan()}

@@ -3,6 +3,9 @@
 The contract is ``schemas/detections.v1.json`` (generated from the code). Every
 error names the file and the 1-based line number; blank lines are allowed; an
 empty file is an error ("no detections"), and so is a frame that appears twice.
+The readers are :class:`~abc_memory.detections.track.JsonlTrack` (streaming) and
+:func:`~abc_memory.detections.loaders.load_jsonl` (a whole file); this module
+holds the format: one line parsed and checked, a file written.
 """
 
 from __future__ import annotations
@@ -14,7 +17,6 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from abc_memory.detections.types import FrameDetections
-from abc_memory.errors import InputError
 
 
 def _check_finite(det: FrameDetections) -> None:
@@ -31,21 +33,6 @@ def parse_line(line: str) -> FrameDetections:
     det = FrameDetections.from_json(json.loads(line))
     _check_finite(det)
     return det
-
-
-def load_jsonl(path: str | Path) -> dict[int, FrameDetections]:
-    """``{frame: FrameDetections}`` from a detections JSON Lines file; InputError names file and line.
-
-    Everything in memory: for long recordings use :class:`abc_memory.detections.track.JsonlTrack`.
-    """
-    from abc_memory.detections.track import JsonlTrack
-
-    path = Path(path)
-    if not path.exists():
-        raise InputError(f"cannot read detections {path}: no such file")
-    track = JsonlTrack(path, 1, 1)
-    track.rescale = False
-    return {d.frame: d for d in track.scan()}
 
 
 def dump_jsonl(detections: dict[int, FrameDetections] | Iterable[FrameDetections], path: str | Path) -> Path:

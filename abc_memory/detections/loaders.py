@@ -1,10 +1,15 @@
-"""One entry point for detection files, and the ids that name each backend in provenance."""
+"""Whole detection files in memory (short clips, tests), and the ids that name each backend in provenance.
+
+Long recordings use the streaming readers of :mod:`abc_memory.detections.track`,
+which these loaders are built on.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from abc_memory.detections.track import rescale
+from abc_memory.detections.hoa import EPIC_HEIGHT, EPIC_WIDTH
+from abc_memory.detections.track import HoaTrack, JsonlTrack, rescale
 from abc_memory.detections.types import FrameDetections
 from abc_memory.errors import InputError
 
@@ -28,13 +33,9 @@ def load_detections(
     source does not have is an InputError: the file belongs to another clip.
     """
     if kind == "jsonl":
-        from abc_memory.detections.jsonl import load_jsonl
-
         dets = load_jsonl(path)
         dets = {f: rescale(d, width, height) for f, d in dets.items()}
     elif kind == "hoa":
-        from abc_memory.detections.hoa import load_hoa
-
         dets = load_hoa(path, width=width, height=height, video_id=video_id)
     else:
         raise InputError(f"unknown detections kind {kind!r} (expected one of {', '.join(FILE_KINDS)})")
@@ -46,3 +47,26 @@ def load_detections(
                 "(is this the detections file of another clip?)"
             )
     return dets
+
+
+def load_jsonl(path: str | Path) -> dict[int, FrameDetections]:
+    """``{frame: FrameDetections}`` from a detections JSON Lines file; InputError names file and line.
+
+    Everything in memory: for long recordings use :class:`abc_memory.detections.track.JsonlTrack`.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"cannot read detections {path}: no such file")
+    track = JsonlTrack(path, 1, 1)
+    track.rescale = False
+    return {d.frame: d for d in track.scan()}
+
+
+def load_hoa(
+    path: str | Path, width: int = EPIC_WIDTH, height: int = EPIC_HEIGHT, video_id: str | None = None
+) -> dict[int, FrameDetections]:
+    """``{frame: FrameDetections}`` in pixels of a ``width`` x ``height`` frame, 0-based frames.
+
+    Everything in memory: for long recordings use :class:`abc_memory.detections.track.HoaTrack`.
+    """
+    return {d.frame: d for d in HoaTrack(path, int(width), int(height), video_id=video_id).scan()}

@@ -5,6 +5,7 @@ Layout::
     <root>/meta/info.json                          format version, encoder id, embedding size, counts
     <root>/meta/store.lock                         writers' file lock
     <root>/meta/txn/<txid>.json                    journal of a commit in progress
+    <root>/meta/configs/<config_hash>.json         every build config the records were made with
     <root>/memory/category=<name>/part-*.parquet   memory records, immutable
     <root>/tables/sources/part-*.parquet           which inputs were seen (sources table)
     <root>/tables/rejects/part-*.parquet           inputs and events the builder turned down
@@ -35,6 +36,7 @@ MEMORY_DIR = "memory"
 TABLES_DIR = "tables"
 META_DIR = "meta"
 TXN_DIR = "meta/txn"
+CONFIGS_DIR = "meta/configs"
 QUARANTINE_DIR = "quarantine"
 TMP_PREFIX = ".tmp-"
 PART_GLOB = "part-*.parquet"
@@ -154,7 +156,7 @@ def recover(root: Path) -> list[str]:
             actions.append(f"rolled back {jpath.name}")
         referenced.update(str(t) for t, _ in adds)
         jpath.unlink(missing_ok=True)
-    for d in [root / MEMORY_DIR, root / TABLES_DIR]:
+    for d in [root / MEMORY_DIR, root / TABLES_DIR, root / CONFIGS_DIR]:
         if not d.is_dir():
             continue
         for tmp in d.rglob(f"{TMP_PREFIX}*"):

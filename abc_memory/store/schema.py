@@ -362,5 +362,18 @@ def write_schemas(folder: str | Path) -> None:
         (folder / name).write_text(render(fn))
 
 
-if __name__ == "__main__":  # python -m abc_memory.store.schema [DIR]
-    write_schemas(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "schemas")
+def packaged_schema(name: str) -> dict:
+    """A JSON Schema as shipped inside the package (``abc_memory/store/schemas/``), installed or not."""
+    from importlib import resources
+
+    if name not in GENERATED:
+        raise KeyError(f"no schema {name!r}; there are {', '.join(sorted(GENERATED))}")
+    return json.loads((resources.files("abc_memory.store") / "schemas" / name).read_text())
+
+
+if __name__ == "__main__":  # python -m abc_memory.store.schema [DIR]: the packaged copy and the published one
+    if len(sys.argv) > 1:
+        write_schemas(sys.argv[1])
+    else:
+        write_schemas(Path(__file__).resolve().parent / "schemas")
+        write_schemas(Path(__file__).resolve().parents[2] / "schemas")

@@ -1,8 +1,9 @@
-"""DuckDB over the store: the views of ``warehouse/views.sql`` bound to the committed part files."""
+"""DuckDB over the store: the views of ``views.sql`` (shipped in this package; ``warehouse/views.sql``
+is the user-facing copy, kept equal by a test) bound to the committed part files."""
 
 from __future__ import annotations
 
-from pathlib import Path
+from importlib import resources
 
 import duckdb
 import pyarrow as pa
@@ -10,7 +11,7 @@ import pyarrow as pa
 from abc_memory.errors import UserError
 from abc_memory.store.schema import PROGRESS_SCHEMA, REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
 
-VIEWS_SQL = Path(__file__).resolve().parents[2] / "warehouse" / "views.sql"
+VIEWS_SQL = resources.files("abc_memory.store") / "views.sql"
 
 
 def sql_list(paths) -> str:

@@ -31,9 +31,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from filelock import FileLock, Timeout
 
-from abc_memory import __version__
+from abc_memory import PIPELINE_VERSION, __version__
 from abc_memory.errors import StoreError
 from abc_memory.store import layout
+from abc_memory.store.categories import category_name
+from abc_memory.store.retrieval import Hit, VectorIndex
 from abc_memory.store.schema import (
     FORMAT_MAJOR,
     FORMAT_VERSION,
@@ -111,20 +113,6 @@ class AppendResult:
     sources: int = 0
 
 
-@dataclass
-class Hit:
-    """One retrieved memory: its id, cosine similarity and record (without crop and embedding)."""
-
-    id: str
-    score: float
-    category: str
-    record: dict
-
-    def to_json(self) -> dict:
-        rec = {k: (v.isoformat() if isinstance(v, datetime) else v) for k, v in self.record.items()}
-        return {"id": self.id, "score": self.score, "category": self.category, "record": rec}
-
-
 def _now_iso() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
 
@@ -176,11 +164,14 @@ def _newer_version(a: str, b: str) -> str:
     return a if key(a) >= key(b) else b
 
 
-def _validate_category(name: str) -> str:
-    name = str(name).strip().lower()
-    if not name or any(c in name for c in "/\\=\0") or name.startswith("."):
-        raise StoreError(f"invalid category name {name!r}: use letters, digits, '_' or '-'")
-    return name
+def _validate_category(name: str, root: Path | None = None) -> str:
+    """The one category rule, except for a category the store already holds (made under an older,
+    looser rule): it stays writable, as long as it is a plain folder name."""
+    cat = str(name).strip().lower()
+    if root is not None and cat and "/" not in cat and "\\" not in cat and not cat.startswith(".") \
+            and layout.category_dir(root, cat).is_dir():
+        return cat
+    return category_name(name, StoreError)
 
 
 class MemoryStore:
@@ -421,7 +412,7 @@ class MemoryStore:
         records = list(records)
         by_cat: dict[str, list[dict]] = {}
         for r in records:
-            by_cat.setdefault(_validate_category(r.get("category", "")), []).append(r)
+            by_cat.setdefault(_validate_category(r.get("category", ""), self.root), []).append(r)
         reject_t = self._side_table(list(rejects), REJECT_SCHEMA, "reject") if rejects else None
         source_t = self._side_table(list(sources), SOURCE_SCHEMA, "source") if sources else None
         progress_t = self._side_table(list(progress), PROGRESS_SCHEMA, "progress") if progress else None
@@ -457,7 +448,7 @@ class MemoryStore:
 
     def compact(self, category: str) -> dict:
         """Merge one category's small part files into as few as the rollover size allows, atomically."""
-        category = _validate_category(category)
+        category = _validate_category(category, self.root)
         with self._locked():
             small = [
                 p for p in self.part_files("memory", category) if p.stat().st_size < self.config.compact_below_bytes
@@ -528,6 +519,46 @@ class MemoryStore:
         t = self.sql("SELECT source_uri, arg_max(source_hash, created_at) AS h FROM sources GROUP BY 1")
         return dict(zip(t.column("source_uri").to_pylist(), t.column("h").to_pylist()))
 
+    # ------------------------------------------------------------ the configs memory was built with
+    def save_config(self, config_hash: str, config: dict, stage: str = "build") -> Path:
+        """Keep the full config behind a ``config_hash`` (``meta/configs/<hash>.json``), once.
+
+        Written before the records that carry the hash are committed, content-addressed and
+        atomically (a temporary name, then a rename), so a reader never finds a hash whose
+        config is missing and a killed writer leaves at most an unreferenced config.
+        """
+        if self.readonly:
+            raise StoreError(f"store {self.root} is open read-only")
+        folder = self.root / layout.CONFIGS_DIR
+        path = folder / f"{config_hash}.json"
+        if path.exists():
+            return path
+        doc = {"config_hash": config_hash, "stage": stage, "pipeline_version": PIPELINE_VERSION,
+               "saved_at": _now_iso(), "config": config}
+        with self._locked():  # a writer's recovery removes orphaned temporary files: not this one
+            folder.mkdir(parents=True, exist_ok=True)
+            tmp = folder / f"{layout.TMP_PREFIX}{uuid.uuid4().hex}.json"
+            with open(tmp, "w", encoding="utf-8") as f:
+                f.write(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+            layout.fsync_dir(folder)
+        return path
+
+    def stored_configs(self) -> dict[str, dict]:
+        """``{config_hash: saved document}`` of every config this store keeps."""
+        folder = self.root / layout.CONFIGS_DIR
+        out = {}
+        for p in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+            if p.name.startswith(layout.TMP_PREFIX):
+                continue
+            try:
+                out[p.stem] = json.loads(p.read_text())
+            except (OSError, json.JSONDecodeError) as exc:
+                raise StoreError(f"stored config {p} cannot be read: {exc}") from None
+        return out
+
     def get(self, ids: list[str], with_crop: bool = True) -> list[dict]:
         """Records by id, in the order asked (missing ids are left out)."""
         ids = list(ids)
@@ -553,8 +584,6 @@ class MemoryStore:
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def _index_obj(self):
-        from abc_memory.store.retrieval import VectorIndex
-
         if self._index is None:
             self._index = VectorIndex(self)
         return self._index

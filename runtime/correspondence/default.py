@@ -54,6 +54,7 @@ variant); ``maps`` are the coarse maps interpolated to target pixels.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -84,6 +85,12 @@ class DaisyConfig:
 class DefaultConfig:
     """Parameters of the weight-free backend (values tuned on synthetic pairs, see
     ``benchmarks/correspondence.py``)."""
+
+    #: the backend itself is not the paper's (which uses DIFT, ``runtime.correspondence.dift``)
+    PAPER: ClassVar[dict[str, str]] = {"variants": "all 8 rotations and flips of the source",
+                                       "canonical_orientation": "false: no canonical turn"}
+    DIFFERS: ClassVar[dict[str, str]] = {"variant_vote": "points: the source points' mean best-match similarity",
+                                         "similarity_of": "points"}
 
     work_size: int = 128  # long side of the working image, px (padded to a square)
     appearance: DaisyConfig = field(default_factory=lambda: DaisyConfig(radius=20.0))

@@ -30,6 +30,7 @@ import hashlib
 import os
 from dataclasses import dataclass, fields
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -46,6 +47,11 @@ SUBFOLDERS = ("unet", "vae", "text_encoder", "tokenizer", "scheduler")
 @dataclass(frozen=True)
 class DiftConfig:
     """DIFT's parameters, with the values of Tang et al. for SD 2.1."""
+
+    PAPER: ClassVar[dict[str, str]] = {
+        "img_size": "768 (DIFT on SD 2.1, Tang et al. 2023)", "t": "261 (DIFT)", "up_ft_index": "1 (DIFT)",
+        "ensemble_size": "8 (DIFT)", "variants": "all 8 rotations and flips of the source",
+    }
 
     img_size: int = 768  # images are resized to img_size x img_size
     t: int = 261  # diffusion timestep of the added noise

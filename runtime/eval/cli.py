@@ -16,19 +16,31 @@ def parse_ks(text: str) -> tuple[int, ...]:
 
 
 def cmd_affordance(args) -> int:
-    from runtime.eval.agd20k import DatasetConfig, open_dataset
-    from runtime.eval.evaluate import EvalConfig, evaluate
-    from runtime.eval.report import write_report
-    from runtime.query import QueryConfig
-    from runtime.query_cli import open_query
+    from dataclasses import replace
 
-    main_k = args.main_k if args.main_k else (5 if 5 in args.top_k else max(args.top_k))
-    dcfg = DatasetConfig() if args.box_dilation is None else DatasetConfig(box_dilation=args.box_dilation)
-    config = EvalConfig(top_k=args.top_k, main_k=main_k, seed=args.seed, dataset=dcfg)
+    from abc_memory.config import from_args
+    from abc_memory.errors import UserError
+    from runtime.eval.agd20k import open_dataset
+    from runtime.eval.evaluate import evaluate
+    from runtime.eval.report import write_report
+    from runtime.query_cli import open_query, query_config
+
+    config = from_args(args, "eval")  # [eval] of --config / --set, then the flags below where given
+    changes = {k: v for k, v in (("top_k", args.top_k), ("seed", args.seed)) if v is not None}
+    if args.main_k:  # 0 or absent: the config's, or 5 when --top-k leaves it out
+        changes["main_k"] = args.main_k
+    elif args.top_k is not None and config.main_k not in args.top_k:
+        changes["main_k"] = 5 if 5 in args.top_k else max(args.top_k)
+    if args.box_dilation is not None:
+        changes["dataset"] = replace(config.dataset, box_dilation=args.box_dilation)
+    try:
+        config = replace(config, **changes)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     dataset = open_dataset(args.data, boxes=args.boxes, config=config.dataset, actions=args.action)
     if args.limit:
         dataset.samples = dataset.samples[: args.limit]
-    query = open_query(args, QueryConfig(top_k=max(config.ks())))
+    query = open_query(args, query_config(args, top_k=max(config.ks())))
     res = evaluate(dataset, query, config, progress=not args.quiet)
     paths = write_report(res, dataset, args.out)
     main = res["main_method"]
@@ -43,7 +55,8 @@ def cmd_affordance(args) -> int:
 
 
 def register(subparsers) -> None:
-    from runtime.query_cli import add_model_options
+    from abc_memory.config import add_config_args
+    from runtime.query_cli import QUERY_STAGES, add_model_options
 
     p = subparsers.add_parser("eval", help="evaluate the affordance query (SR, NSS, DTM)")
     sub = p.add_subparsers(dest="eval_command", metavar="WHAT", required=True)
@@ -56,7 +69,8 @@ def register(subparsers) -> None:
     a.add_argument("--data", required=True, metavar="DIR", help="AGD20K-layout folder (egocentric/, GT/)")
     a.add_argument("--store", required=True, metavar="DIR", help="memory store folder")
     a.add_argument("--out", required=True, metavar="REPORT_DIR", help="folder for report.md, metrics.json, plots")
-    a.add_argument("--top-k", type=parse_ks, default=(1, 3, 5), metavar="1,3,5", help="the top-k ablation")
+    a.add_argument("--top-k", type=parse_ks, default=None, metavar="1,3,5",
+                   help="the top-k ablation (default 1,3,5, the paper's; = eval.top_k)")
     a.add_argument("--main-k", type=int, default=None, help="k of the headline table (default 5)")
     a.add_argument("--boxes", metavar="FILE",
                    help="JSON {image key: [x1,y1,x2,y2]} (default DATA/boxes.json if present, else boxes from GT)")
@@ -64,8 +78,9 @@ def register(subparsers) -> None:
                    help="grow a box made from a heat map by this fraction per side (default: DatasetConfig's)")
     a.add_argument("--action", action="append", metavar="NAME",
                    help="evaluate only this action folder (repeatable; the paper uses 'hold'; default: all)")
-    a.add_argument("--seed", type=int, default=0, help="seed of the random-in-box floor")
+    a.add_argument("--seed", type=int, default=None, help="seed of the random-in-box floor (default 0; = eval.seed)")
     a.add_argument("--limit", type=int, default=0, help="evaluate only the first N images (0: all)")
     a.add_argument("--quiet", action="store_true", help="no progress bar")
     add_model_options(a)
+    add_config_args(a, ["eval", *QUERY_STAGES])
     a.set_defaults(func=cmd_affordance)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import zlib
 from dataclasses import asdict, dataclass, field, replace
+from typing import ClassVar
 
 import numpy as np
 
@@ -35,6 +36,8 @@ def method_name(k: int) -> str:
 @dataclass(frozen=True)
 class EvalConfig:
     """What the evaluation measures; the paper's values as defaults."""
+
+    PAPER: ClassVar[dict[str, str]] = {"top_k": "k = 1, 3, 5 (Table 4)", "main_k": "k = 5 (Table 4)"}
 
     top_k: tuple[int, ...] = (1, 3, 5)  # the ablation of the paper's Table 4
     main_k: int = 5  # the k of the headline table (the paper's choice)

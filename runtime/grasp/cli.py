@@ -17,11 +17,15 @@ def register(subparsers) -> None:
     p.add_argument("--video", help="record the scene camera as MP4 (mp4v) to this file")
     p.add_argument("--frame", help="write the final camera frame as PNG to this file")
     p.add_argument("--candidates", help="AnyGrasp/graspnetAPI GraspGroup array (.npy, N x 17) instead of the sampler")
-    p.add_argument("--point", choices=["query", "ground-truth"], default="query",
-                   help="contact point from the memory query (default) or the scene's ground truth")
-    p.add_argument("--k", type=int, default=None, help="memories to retrieve (default 5)")
+    p.add_argument("--point", choices=["query", "ground-truth"], default=None,
+                   help="contact point from the memory query (default) or the scene's ground truth "
+                   "(= grasp.point_source)")
+    p.add_argument("--k", type=int, default=None, help="memories to retrieve (default 5; = grasp.k)")
     p.add_argument("--no-category", action="store_true", help="do not pass the scene's category to the query")
     p.add_argument("--json", action="store_true", help="print the full outcome as JSON")
+    from abc_memory.config import add_config_args
+
+    add_config_args(p, ["grasp", "query", "correspondence"])
     p.set_defaults(func=_run)
 
 
@@ -46,27 +50,34 @@ def _load_candidates(path: str):
 
 def _run(args: argparse.Namespace) -> int:
     import json
+    from dataclasses import replace
     from pathlib import Path
 
+    from abc_memory.config import from_args
     from abc_memory.errors import InputError, UserError
-    from runtime.grasp.pipeline import PipelineConfig, ScenePipeline
+    from runtime.grasp.pipeline import ScenePipeline
 
     scene = Path(args.scene)
     if not scene.is_dir():
         raise InputError(f"{scene}: no such scene folder")
-    source = "ground_truth" if args.point == "ground-truth" else "query"
-    store = None
-    if source == "query":
+    cfg = from_args(args, "grasp")  # [grasp] of --config / --set, then the flags where given
+    changes = {"use_category": False} if args.no_category else {}
+    if args.point is not None:
+        changes["point_source"] = "ground_truth" if args.point == "ground-truth" else "query"
+    if args.k is not None:
+        changes["k"] = args.k
+    cfg = replace(cfg, **changes)
+    query = None
+    if cfg.point_source == "query":
         if not args.store:
             raise UserError("--store is required unless --point ground-truth")
-        from abc_memory.store import MemoryStore
+        from runtime.query_cli import open_query
 
-        store = MemoryStore.open(args.store, readonly=True)
+        query = open_query(args)
     if args.video and not args.video.lower().endswith(".mp4"):
         raise UserError(f"--video {args.video}: the file name must end in .mp4")
     cands = _load_candidates(args.candidates) if args.candidates else None
-    cfg = PipelineConfig(point_source=source, use_category=not args.no_category, k=args.k)
-    pipe = ScenePipeline(store, cfg)
+    pipe = ScenePipeline(query, cfg)
     out = pipe.run(scene, video_path=args.video, frame_path=args.frame, candidates=cands)
     d = out.to_json()
     if args.json:

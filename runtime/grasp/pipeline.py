@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -24,6 +25,9 @@ from runtime.sim.scene import SimConfig, SimResult
 
 @dataclass(frozen=True)
 class PipelineConfig:
+    PAPER: ClassVar[dict[str, str]] = {"point_source": "the query's answer p*"}
+    DIFFERS: ClassVar[dict[str, str]] = {"use_part": "false: the feasible candidate nearest p*, whatever part it holds"}
+
     grasp: GraspConfig = GraspConfig()
     sim: SimConfig = SimConfig()
     point_source: str = "query"  # "query" (Robo-ABC) or "ground_truth" (affordance-mask centroid)

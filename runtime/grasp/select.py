@@ -28,6 +28,7 @@ grasp win over a slightly nearer one; 0 is the paper's pure nearest rule.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -43,6 +44,8 @@ from runtime.grasp.candidates import (
 
 @dataclass(frozen=True)
 class SelectConfig:
+    DIFFERS: ClassVar[dict[str, str]] = {"score_weight": "0: the feasible candidate nearest p*"}
+
     max_width: float = 0.08
     max_approach_up: float = 0.1  # approach . world-up above this is "from below"
     table_z: float | None = 0.0

@@ -180,7 +180,7 @@ def test_unexpected_errors_are_500_json_without_traceback(tool_scene):
 
 
 def test_serve_cli_refuses_bad_arguments(tmp_path, capsys):
-    from abc_memory.cli import main
+    from robo_abc.cli import main
 
     assert main(["serve", "--store", str(tmp_path / "missing")]) == 2
     assert "no such store" in capsys.readouterr().err

@@ -124,14 +124,14 @@ def test_cli_bad_annotations_one_line_nothing_written(tmp_path):
     cv2.imwrite(str(clip / "frame_0000000001.jpg"), np.zeros((16, 16, 3), np.uint8))
     bad = tmp_path / "seg.csv"
     bad.write_text("video,start_frame,stop_frame,category\nP01_01,5,x,cup\n")
-    r = subprocess.run([sys.executable, "-m", "abc_memory.cli", "build", str(clip), "--annotations", str(bad),
+    r = subprocess.run([sys.executable, "-m", "robo_abc", "build", str(clip), "--annotations", str(bad),
                         "--store", str(tmp_path / "store"), "--detector", "jsonl", "--detections",
                         str(tmp_path)], capture_output=True, text=True)
     assert r.returncode != 0 and "Traceback" not in r.stderr
     lines = [line for line in r.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "seg.csv:2: column 'stop_frame': 'x' is not an integer" in lines[0]
     assert not (tmp_path / "store").exists()
-    r = subprocess.run([sys.executable, "-m", "abc_memory.cli", "build", str(clip), "--category", "cup", "--nouns",
+    r = subprocess.run([sys.executable, "-m", "robo_abc", "build", str(clip), "--category", "cup", "--nouns",
                         "cup", "--store", str(tmp_path / "store")], capture_output=True, text=True)
     assert r.returncode != 0 and "go with --annotations" in r.stderr
 

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from abc_memory.build import (
-    Batch,
     SourceSpec,
     build,
     build_clip,

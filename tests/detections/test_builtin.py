@@ -110,7 +110,7 @@ def test_accepts_frame_source_tuples():
 
 def test_on_synthetic_clip(tmp_path):
     clips = pytest.importorskip("abc_memory.synth.clips")
-    from abc_memory.detections.jsonl import load_jsonl
+    from abc_memory.detections.loaders import load_jsonl
     from abc_memory.sources import open_source
 
     config = clips.ClipConfig(duration_s=1.0)

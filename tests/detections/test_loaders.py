@@ -9,9 +9,9 @@ import pickle
 import pytest
 
 from abc_memory.detections import DETECTOR_IDS, load_detections, match_hands_to_objects
-from abc_memory.detections.hoa import load_hoa
 from abc_memory.detections.hoa_proto import dump_pickle, encode_frame
-from abc_memory.detections.jsonl import dump_jsonl, load_jsonl
+from abc_memory.detections.jsonl import dump_jsonl
+from abc_memory.detections.loaders import load_hoa, load_jsonl
 from abc_memory.detections.matching import MatchConfig
 from abc_memory.detections.types import FrameDetections, HandDetection, ObjectDetection
 from abc_memory.errors import InputError

@@ -161,7 +161,7 @@ def test_unreadable_image_is_skipped(tmp_path):
 
 
 def test_cli(tmp_path, monkeypatch, capsys):
-    from abc_memory.cli import main
+    from robo_abc.cli import main
 
     root = tmp_path / "agd"
     make_foreign_dataset(root, with_boxes=True)

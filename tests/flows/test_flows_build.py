@@ -192,7 +192,7 @@ def test_killed_run_keeps_whole_videos_and_next_run_completes(inbox, prefect_api
     store = tmp_path / "store"
     env = {**os.environ, "PREFECT_API_URL": prefect_api, "PYTHONPATH": f"{ROOT}{os.pathsep}"
            + os.environ.get("PYTHONPATH", "")}
-    cmd = [sys.executable, "-m", "abc_memory.cli", "flows", "run", "--inbox", str(inbox), "--store", str(store),
+    cmd = [sys.executable, "-m", "robo_abc", "flows", "run", "--inbox", str(inbox), "--store", str(store),
            "--workers", "1", "--detector", "builtin"]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     sources = store / "tables" / "sources"
@@ -231,8 +231,8 @@ def test_killed_run_keeps_whole_videos_and_next_run_completes(inbox, prefect_api
 
 
 def test_add_category_leaves_other_categories_byte_identical(reference, clips, tmp_path, capsys):
-    from abc_memory.cli import main
     from abc_memory.store import MemoryStore
+    from robo_abc.cli import main
 
     ref_store, _ = reference
     store = tmp_path / "store"
@@ -309,3 +309,57 @@ def test_run_report_is_a_prefect_artifact(reference):
     assert {a.key for a in mine} == {ARTIFACT_KEY, TABLE_ARTIFACT_KEY}
     md = next(a for a in mine if a.key == ARTIFACT_KEY)
     assert "## Categories" in md.data
+
+
+def test_one_config_file_gives_the_same_memory_from_build_and_flows_run(reference, inbox, tmp_path, capsys):
+    """`--config` / `--set` reach the memory and the store keeps the config; one file serves every command."""
+    import json
+
+    from abc_memory.config import load_stage
+    from abc_memory.contact.config import config_hash
+    from abc_memory.store import MemoryStore
+    from robo_abc.cli import main
+
+    cfg = tmp_path / "abc.toml"
+    cfg.write_text("[build]\nseed = 3\n[build.clear_frame]\nwindow_after = 8\n[flows]\nworkers = 1\n"
+                   "[query]\ntop_k = 3\n")
+    by_build, by_flow = tmp_path / "by_build", tmp_path / "by_flow"
+    sources = [str(p) for c in CATEGORIES for p in sorted((inbox / c).iterdir())]
+    assert main(["build", *sources, "--labels", "auto", "--detector", DETECTOR, "--store", str(by_build),
+                 "--config", str(cfg), "--no-progress"]) == 0
+    assert main(["flows", "run", "--inbox", str(inbox), "--store", str(by_flow), "--detector", DETECTOR,
+                 "--config", str(cfg), "--json"]) == 0
+    capsys.readouterr()
+    assert _table(by_build) == _table(by_flow)
+
+    expected = load_stage("build", config_file=cfg)
+    assert expected.clear_frame.window_after == 8 and expected.seed == 3
+    rows = _table(by_build)
+    assert {r["config_hash"] for r in rows} == {config_hash(expected)}
+    assert config_hash(expected) not in {r["config_hash"] for r in _table(reference[0])}  # the defaults' memory
+    for root in (by_build, by_flow):
+        saved = MemoryStore.open(root).stored_configs()
+        assert list(saved) == [config_hash(expected)]
+        assert saved[config_hash(expected)]["config"]["clear_frame"]["window_after"] == 8
+
+    # the same file and a --set on top: the --set wins, and `config show` prints what was stored
+    assert main(["build", sources[0], "--labels", "auto", "--detector", DETECTOR, "--store", str(by_build),
+                 "--config", str(cfg), "--set", "clear_frame.window_after=4", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["config", "show", "--store", str(by_build)]) == 0
+    listing = capsys.readouterr().out
+    assert config_hash(expected) in listing and len(listing.strip().splitlines()) == 2
+    other = next(h for h in MemoryStore.open(by_build).stored_configs() if h != config_hash(expected))
+    assert main(["config", "show", "--store", str(by_build), "--hash", other[:6]]) == 0
+    assert json.loads(capsys.readouterr().out)["config"]["clear_frame"]["window_after"] == 4
+
+    # a wrong field is one line naming the valid ones, before anything is written
+    before = _file_digests(by_build)
+    assert main(["build", sources[0], "--labels", "auto", "--store", str(by_build),
+                 "--set", "clear_frame.nope=1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "unknown config field build.clear_frame.nope" in err
+    assert "window_after" in err
+    assert main(["flows", "run", "--inbox", str(inbox), "--store", str(by_flow), "--set", "query.top_k=2"]) == 2
+    assert "does not use stage [query]" in capsys.readouterr().err
+    assert _file_digests(by_build) == before

@@ -93,7 +93,7 @@ def test_killed_between_batches_resumes_without_redoing_work(prefect_api, rec, i
     store = tmp_path / "store"
     env = {**os.environ, "PREFECT_API_URL": prefect_api,
            "PYTHONPATH": f"{ROOT}{os.pathsep}" + os.environ.get("PYTHONPATH", "")}
-    cmd = [sys.executable, "-m", "abc_memory.cli", "flows", "run", "--inbox", str(inbox), "--store", str(store),
+    cmd = [sys.executable, "-m", "robo_abc", "flows", "run", "--inbox", str(inbox), "--store", str(store),
            "--workers", "1", "--detector", "jsonl", "--detections", str(rec / "detections"),
            "--annotations", str(rec / "annotations.csv"), "--nouns", "all", "--batch-events", "1", "--json"]
     killed = subprocess.run(cmd, cwd=ROOT, env={**env, "ROBO_ABC_STORE_CRASH_AT": "after_commit:2"},

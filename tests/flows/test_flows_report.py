@@ -124,7 +124,7 @@ def test_schedule_arguments_are_validated(tmp_path):
 
 
 def test_cli_bad_input_is_one_line(tmp_path, capsys):
-    from abc_memory.cli import main
+    from robo_abc.cli import main
 
     assert main(["flows", "run", "--inbox", str(tmp_path / "missing"), "--store", str(tmp_path / "s")]) == 2
     err = capsys.readouterr().err

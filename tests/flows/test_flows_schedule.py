@@ -118,7 +118,7 @@ def test_serve_builds_a_video_dropped_into_the_inbox(request, tmp_path):
         print(f"server healthy after {time.time() - t0:.1f} s")
         serve_env = {**env, "PREFECT_API_URL": api}
         serve = subprocess.Popen(
-            [sys.executable, "-m", "abc_memory.cli", "flows", "serve", "--inbox", str(inbox), "--store", str(store),
+            [sys.executable, "-m", "robo_abc", "flows", "serve", "--inbox", str(inbox), "--store", str(store),
              "--interval", "3", "--settle", "1", "--detector", "jsonl", "--name", "test-inbox"],
             env=serve_env, cwd=ROOT, stdout=open(logs / "serve.log", "w"), stderr=subprocess.STDOUT,
             start_new_session=True,

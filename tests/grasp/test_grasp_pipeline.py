@@ -9,9 +9,9 @@ import cv2
 import numpy as np
 import pytest
 
-from abc_memory.cli import main
 from abc_memory.store import MemoryStore
 from abc_memory.store.schema import make_record
+from robo_abc.cli import main
 from runtime.correspondence.synthetic import points_near
 from runtime.grasp.candidates import Grasp, to_graspnet
 from runtime.grasp.pipeline import PipelineConfig, ScenePipeline, ground_truth_point, run_scene_grasp

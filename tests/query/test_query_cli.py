@@ -8,7 +8,7 @@ import pytest
 from query_fakes import build_fake_store, object_image, scene_with
 
 import runtime.query_cli
-from abc_memory.cli import main
+from robo_abc.cli import main
 from runtime.query import AffordanceQuery
 
 

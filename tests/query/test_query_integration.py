@@ -48,7 +48,7 @@ def test_query_real_backends(world):
 
 
 def test_cli_query_and_eval(world, tmp_path, capsys):
-    from abc_memory.cli import main
+    from robo_abc.cli import main
 
     data = world / "scenes" / "agd20k"
     boxes = json.loads((data / "boxes.json").read_text())

@@ -7,15 +7,26 @@ import pytest
 
 from abc_memory.store import schema
 
-SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
+ROOT = Path(__file__).resolve().parents[2]
+SCHEMAS = ROOT / "schemas"
 
 
+@pytest.mark.parametrize("folder", ["schemas", "abc_memory/store/schemas"])
 @pytest.mark.parametrize("name", sorted(schema.GENERATED))
-def test_schema_file_matches_code(name):
-    on_disk = (SCHEMAS / name).read_text()
+def test_schema_file_matches_code(name, folder):
+    on_disk = (ROOT / folder / name).read_text()
     assert on_disk == schema.render(schema.GENERATED[name]), (
-        f"schemas/{name} drifted from abc_memory/store/schema.py; regenerate with "
+        f"{folder}/{name} drifted from abc_memory/store/schema.py; regenerate both copies with "
         "`python -m abc_memory.store.schema`"
+    )
+    assert schema.packaged_schema(name) == json.loads(on_disk)
+
+
+def test_user_facing_views_sql_is_the_packaged_one():
+    from abc_memory.store.sql import VIEWS_SQL
+
+    assert (ROOT / "warehouse" / "views.sql").read_text() == VIEWS_SQL.read_text(), (
+        "warehouse/views.sql differs from abc_memory/store/views.sql (the one the code reads): copy it over"
     )
 
 

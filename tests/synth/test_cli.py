@@ -2,7 +2,7 @@
 
 import json
 
-from abc_memory.cli import main
+from robo_abc.cli import main
 
 
 def test_synth_cli_end_to_end(tmp_path, capsys):

@@ -27,7 +27,8 @@ COMMAND_MODULES = [
     "runtime.grasp.cli",  # grasp
     "runtime.api.cli",  # serve
     "flows.cli",  # flows run|add-category|serve
-    "abc_memory.demo",  # demo
+    "robo_abc.config_cli",  # config defaults|show
+    "robo_abc.demo",  # demo
 ]
 
 

@@ -38,7 +38,7 @@ def register(sub) -> None:
 
 
 def cmd_demo(args) -> int:
-    from abc_memory.demo_run import run_demo
+    from robo_abc.demo_run import run_demo
 
     cfg = DemoConfig(args.clips_per_category, args.scenes_per_category, args.grasp_videos, args.seed)
     return run_demo(args.out, cfg, use_flow=not args.no_flow)
