@@ -35,6 +35,7 @@ import numpy as np
 from abc_memory import PIPELINE_VERSION
 from abc_memory.contact.config import BuildConfig, config_hash
 from abc_memory.contact.events import find_events
+from abc_memory.detections.ids import DETECTORS
 from abc_memory.errors import InputError, UserError
 from abc_memory.sources import is_media_file
 from abc_memory.store.categories import category_name
@@ -62,7 +63,6 @@ WHOLE_SOURCE_REASONS = ("unreadable_source", "detections_missing", "unreadable_d
 EMBED_EVERY = 8
 #: the sources-table category of a source labelled per event (no category name contains parentheses)
 ANNOTATED = "(annotations)"
-DETECTORS = ("builtin", "jsonl", "hoa")
 MEDIA_NAMES = ("video.mp4", "frames", "video.mcap")  # in a synthetic clip folder, in order of preference
 
 
@@ -354,7 +354,7 @@ def _safe_hash(src, path: Path) -> str:
         return _file_hash(path)
 
 
-def _identity(path: Path) -> tuple[str, str]:
+def source_identity(path: Path) -> tuple[str, str]:
     """(uri, content hash) of a source without decoding it; the raw file hash if it cannot be opened."""
     from abc_memory.sources import open_source
 
@@ -721,7 +721,7 @@ def build_into_store(
         from abc_memory.encoders import get_encoder
 
         encoder = get_encoder("default")
-    shash = source_hash or _identity(spec.path)[1]
+    shash = source_hash or source_identity(spec.path)[1]
     lhash = labels.hash() if labels is not None else ""
     chash = config_hash(config)
     store.save_config(chash, config.to_dict())  # before any record that names the hash is committed
@@ -857,7 +857,7 @@ def build(
     t0 = time.perf_counter()
 
     def run_one(spec: SourceSpec, cat: str | None, lab, report) -> str:
-        uri, shash = _identity(spec.path)
+        uri, shash = source_identity(spec.path)
         if not rebuild and (uri, shash, chash, lab.hash() if lab is not None else "") in done:
             summary.clips_skipped += 1
             return "already built"

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 
 from abc_memory.config import add_config_args
+from abc_memory.detections.ids import DETECTORS
 
 
 def register(subparsers) -> None:
@@ -40,7 +41,7 @@ def register(subparsers) -> None:
                    help="commit a long source every N contact events; an interrupted build resumes after the "
                    "last committed batch (default 64)")
     b.add_argument("--store", required=True, metavar="DIR", help="memory store root (created if missing)")
-    b.add_argument("--detector", choices=("builtin", "hoa", "jsonl"), default="builtin",
+    b.add_argument("--detector", choices=DETECTORS, default="builtin",
                    help="hand-object detections: built-in detector, EPIC HOA pickle, or JSON Lines (default builtin)")
     b.add_argument("--detections", metavar="PATH",
                    help="detections file (one source) or folder of <name>.pkl/.jsonl files; synthetic clips "

@@ -23,7 +23,6 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
 
 GOALS = {"sr_seen": 0.70, "sr_unseen": 0.50, "floor_ratio": 1.5, "query_p50_s": 2.0}
 

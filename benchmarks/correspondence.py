@@ -26,16 +26,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from common import machine, pct, write_results  # noqa: E402
+from support.common import machine, pct, write_results  # noqa: E402
 
 from runtime.correspondence import get_backend  # noqa: E402
 from runtime.correspondence.default import DefaultConfig  # noqa: E402

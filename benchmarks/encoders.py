@@ -18,17 +18,21 @@ import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests" / "encoders"))
 
 
-def main() -> int:
-    from test_encoders import shape_crop
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    from support.common import commit, machine, write_results
 
     from abc_memory.encoders import get_encoder
+    from abc_memory.synth.shapes import shape_crop
 
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seed", type=int, default=0, help="seed of the crops and the drawn objects (default 0)")
+    args = ap.parse_args(argv)
     enc = get_encoder("default")
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(args.seed)
     crops = [
         rng.integers(0, 255, (int(rng.integers(32, 256)), int(rng.integers(32, 256)), 3), dtype=np.uint8)
         for _ in range(2000)
@@ -66,6 +70,7 @@ def main() -> int:
         return float(np.mean([labels[b] == ql for b, ql in zip(best, qlabels)]))
 
     result = {
+        "benchmark": "encoders", "commit": commit(), "seed": args.seed, "machine": machine(),
         "encoder_id": enc.id,
         "dim": enc.dim,
         "crops": len(crops),
@@ -76,9 +81,6 @@ def main() -> int:
         "shape_top1_thumbnail_baseline": top1(thumb(gallery), thumb(queries)),
         "queries": len(queries),
     }
-    out = ROOT / "benchmarks" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "encoders.json").write_text(json.dumps(result, indent=2))
     md = [
         "# Default encoder",
         "",
@@ -88,7 +90,8 @@ def main() -> int:
         f"Shape retrieval across unseen colours (top-1, {len(queries)} queries): default "
         f"{result['shape_top1_default']:.3f} vs 16x16 thumbnail baseline {result['shape_top1_thumbnail_baseline']:.3f}.",
     ]
-    (out / "encoders.md").write_text("\n".join(md) + "\n")
+    md += ["", f"Seed {args.seed}, commit `{result['commit'][:12]}`."]
+    write_results("encoders", result, "\n".join(md))
     print(json.dumps(result, indent=2))
     return 0
 

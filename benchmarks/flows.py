@@ -29,7 +29,6 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
 
 CATEGORIES = ("cup", "mug", "knife", "bottle")
 CLIP_KW = {"width": 456, "height": 256, "duration_s": 1.0, "texture_px": 256}
@@ -100,8 +99,8 @@ def main(argv=None) -> int:
     os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "warning")
     os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="robo-abc-bench-prefect-"))
     from prefect.testing.utilities import prefect_test_harness
+    from support.common import machine, write_results
 
-    from benchmarks.support.common import machine, write_results
     from flows.build_flow import build_memory_flow
 
     work = Path(args.work)

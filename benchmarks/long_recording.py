@@ -38,8 +38,7 @@ from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
-from common import WORK, commit, machine, write_results  # noqa: E402
+from support.common import WORK, commit, machine, write_results  # noqa: E402
 
 CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan",
               "wine_glass", "spatula"]

@@ -17,9 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent / "support"))
-from common import WORK, machine, pct, write_results  # noqa: E402
+from support.common import WORK, machine, pct, write_results  # noqa: E402
 
 from abc_memory.store import MemoryStore  # noqa: E402
 from abc_memory.store.retrieval import topk_rows  # noqa: E402

@@ -45,10 +45,10 @@ from typing import Any
 from prefect import flow, task
 
 from abc_memory.contact.config import BuildConfig
+from abc_memory.detections.ids import DETECTORS
 from abc_memory.errors import InputError, UserError
 
 RUNNERS = ("threads", "processes", "dask")
-DETECTORS = ("builtin", "jsonl", "hoa")
 RESULTS_DIR = ".prefect-results"
 
 
@@ -160,15 +160,10 @@ def jobs_from_paths(paths: list[str | Path], category: str) -> list[dict]:
 
 # ---------------------------------------------------------------- hashing and caching
 def _source_hash(path: str) -> str:
-    """As ``abc_memory.build`` hashes a source: the source's own content hash, else the file's sha256."""
-    from abc_memory.sources import open_source
+    """As ``abc_memory.build`` hashes a source (its one home): the source's content hash, else the file's."""
+    from abc_memory.build import source_identity
 
-    try:
-        return open_source(path).content_hash()
-    except UserError:  # not a readable video: build_clip rejects it, but it still has a content hash
-        if Path(path).is_file():
-            return file_hash(path)
-        raise
+    return source_identity(Path(path))[1]
 
 
 @lru_cache(maxsize=4096)
@@ -186,13 +181,10 @@ def content_hash(path: str) -> str:
 
 
 def file_hash(path: str | None) -> str:
-    if not path:
-        return ""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    """sha256 of a file (a detections file, annotations), "" for none."""
+    from abc_memory.sources.base import sha256_file
+
+    return sha256_file(path).hexdigest() if path else ""
 
 
 def detections_file(path: str, detector: str, detections_path: str | None) -> str | None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from abc_memory.config import add_config_args
+from abc_memory.detections.ids import DETECTORS
 
 
 def _common(p: argparse.ArgumentParser, *, json_flag: bool = True, annotations: bool = True) -> None:
@@ -21,7 +22,7 @@ def _common(p: argparse.ArgumentParser, *, json_flag: bool = True, annotations: 
                    "default: a LocalCluster of --workers workers)")
     p.add_argument("--workers", type=int, default=None,
                    help="parallel tasks / LocalCluster workers (default 2; = flows.workers)")
-    p.add_argument("--detector", choices=("builtin", "jsonl", "hoa"), default="builtin",
+    p.add_argument("--detector", choices=DETECTORS, default="builtin",
                    help="hand-object detections: built-in detector, or each clip's JSONL / EPIC HOA file")
     p.add_argument("--detections", metavar="PATH",
                    help="detections file or folder (default: the clip folder's detections.jsonl / .pkl)")

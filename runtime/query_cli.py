@@ -4,18 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from abc_memory.cli_args import parse_box, read_image, read_mask
 from abc_memory.config import add_config_args
-
-
-def parse_box(text: str) -> tuple[float, float, float, float]:
-    parts = [p for p in text.replace(" ", ",").split(",") if p]
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != 4:
-        raise argparse.ArgumentTypeError(f"a box is x1,y1,x2,y2 (4 numbers), got {text!r}")
-    return vals  # type: ignore[return-value]
 
 
 def add_model_options(p: argparse.ArgumentParser) -> None:
@@ -81,38 +71,6 @@ def open_query(args, config=None):
     backend = make_backend(getattr(args, "backend", "default"), getattr(args, "dift_path", None), args)
     return AffordanceQuery(store, backend=backend, config=config or query_config(args),
                            encoder_path=getattr(args, "encoder_path", None))
-
-
-def read_image(path):
-    import cv2
-    import numpy as np
-
-    from abc_memory.errors import InputError
-
-    try:
-        data = np.fromfile(str(path), dtype=np.uint8)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if img is None:
-        raise InputError(f"{path}: not a readable image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def read_mask(path):
-    import cv2
-    import numpy as np
-
-    from abc_memory.errors import InputError
-
-    try:
-        data = np.fromfile(str(path), dtype=np.uint8)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from exc
-    m = cv2.imdecode(data, cv2.IMREAD_GRAYSCALE) if data.size else None
-    if m is None:
-        raise InputError(f"{path}: not a readable mask image")
-    return m > 127 if m.max() > 1 else m > 0
 
 
 def render_answer(rgb, answer, store, path) -> None:

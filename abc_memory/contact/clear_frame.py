@@ -15,11 +15,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from abc_memory.boxes import Box, iou
 from abc_memory.contact.config import ClearFrameConfig, SkinConfig
 from abc_memory.contact.skin import rule_mask
 from abc_memory.detections.types import FrameDetections
-
-Box = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -30,14 +29,6 @@ class ClearFrame:
     candidates: int
     reason: str | None = None
     detail: str = ""
-
-
-def iou(a: Box, b: Box) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
 
 
 def occlusion(obj: Box, hands: Sequence[Box]) -> float:

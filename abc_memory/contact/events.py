@@ -19,10 +19,9 @@ from array import array
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
+from abc_memory.boxes import Box
 from abc_memory.contact.config import EventConfig
 from abc_memory.detections.types import FrameDetections
-
-Box = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)

@@ -63,10 +63,11 @@ def extract_event(event: ContactEvent, frames, detections: Mapping, config: Buil
     ``cache`` is a :class:`~abc_memory.contact.homography.FeatureCache` shared by
     the events of one source (neighbouring events share frames).
     """
+    from abc_memory.boxes import intersect
     from abc_memory.contact.clear_frame import choose_clear_frame, window_frames
     from abc_memory.contact.homography import amodal_box, apply_homography, chain_homography
     from abc_memory.contact.postprocess import postprocess
-    from abc_memory.contact.skin import contact_points, intersect
+    from abc_memory.contact.skin import contact_points
 
     fj = event.frame_contact
     lo, hi = event_window(event, config)

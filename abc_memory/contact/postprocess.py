@@ -23,9 +23,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from abc_memory.boxes import Box
 from abc_memory.contact.config import PostprocessConfig
-
-Box = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)

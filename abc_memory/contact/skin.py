@@ -30,9 +30,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from abc_memory.boxes import Box, intersect
 from abc_memory.contact.config import SkinConfig
-
-Box = tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -54,23 +53,24 @@ def _int_box(box: Box, w: int, h: int, grow: float = 0.0) -> tuple[int, int, int
     return x1, y1, x2, y2
 
 
-def intersect(a: Box, b: Box) -> Box | None:
-    x1, y1, x2, y2 = max(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), min(a[3], b[3])
-    if x2 <= x1 or y2 <= y1:
-        return None
-    return (x1, y1, x2, y2)
+def ycrcb_rule(ycrcb: np.ndarray, cr_range, cb_range, min_luma) -> np.ndarray:
+    """The explicit skin rule (Chai and Ngan 1999): a box in (Cr, Cb) above a least luma; boolean mask.
+
+    The one implementation: contact points (:func:`rule_mask`) and the built-in detector use it.
+    """
+    y, cr, cb = ycrcb[..., 0], ycrcb[..., 1], ycrcb[..., 2]
+    return (
+        (y >= min_luma)
+        & (cr >= cr_range[0])
+        & (cr <= cr_range[1])
+        & (cb >= cb_range[0])
+        & (cb <= cb_range[1])
+    )
 
 
 def rule_mask(ycrcb: np.ndarray, config: SkinConfig) -> np.ndarray:
-    """Explicit skin rule in YCrCb: boolean mask."""
-    y, cr, cb = ycrcb[..., 0], ycrcb[..., 1], ycrcb[..., 2]
-    return (
-        (y >= config.min_luma)
-        & (cr >= config.cr_range[0])
-        & (cr <= config.cr_range[1])
-        & (cb >= config.cb_range[0])
-        & (cb <= config.cb_range[1])
-    )
+    """Explicit skin rule in YCrCb with the contact stage's bounds: boolean mask."""
+    return ycrcb_rule(ycrcb, config.cr_range, config.cb_range, config.min_luma)
 
 
 def _hist(crcb: np.ndarray, bins: int) -> np.ndarray:

@@ -291,15 +291,10 @@ def skin_mask(bgr: np.ndarray, config: BuiltinDetectorConfig = BuiltinDetectorCo
     """Boolean skin mask by the explicit YCrCb (+ HSV) rules, before morphology."""
     import cv2
 
+    from abc_memory.contact.skin import ycrcb_rule
+
     ycrcb = cv2.cvtColor(bgr, cv2.COLOR_BGR2YCrCb)
-    y, cr, cb = ycrcb[..., 0], ycrcb[..., 1], ycrcb[..., 2]
-    m = (
-        (y >= config.skin_min_luma)
-        & (cr >= config.skin_cr[0])
-        & (cr <= config.skin_cr[1])
-        & (cb >= config.skin_cb[0])
-        & (cb <= config.skin_cb[1])
-    )
+    m = ycrcb_rule(ycrcb, config.skin_cr, config.skin_cb, config.skin_min_luma)
     if config.use_hsv_rule:
         hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV_FULL)
         hue = hsv[..., 0].astype(np.float32) * (360.0 / 256.0)

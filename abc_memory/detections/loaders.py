@@ -9,13 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from abc_memory.detections.hoa import EPIC_HEIGHT, EPIC_WIDTH
+from abc_memory.detections.ids import DETECTOR_IDS, FILE_KINDS  # noqa: F401  (re-exported)
 from abc_memory.detections.track import HoaTrack, JsonlTrack, rescale
 from abc_memory.detections.types import FrameDetections
 from abc_memory.errors import InputError
-
-#: backend -> the id written into memory records' ``detector`` field
-DETECTOR_IDS = {"jsonl": "jsonl", "hoa": "hoa", "builtin": "builtin-skin-fg-v1"}
-FILE_KINDS = ("jsonl", "hoa")
 
 
 def load_detections(

@@ -13,8 +13,6 @@ commit rewrites last.
 from __future__ import annotations
 
 from collections import OrderedDict
-from dataclasses import dataclass
-from datetime import datetime
 
 import duckdb
 import numpy as np
@@ -22,23 +20,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from abc_memory.errors import StoreError
+from abc_memory.store.hits import Hit
 from abc_memory.store.sql import sql_list
 
 _INTERNAL = ("_file", "_row", "_ord")
-
-
-@dataclass
-class Hit:
-    """One retrieved memory: its id, cosine similarity and record (without crop and embedding)."""
-
-    id: str
-    score: float
-    category: str
-    record: dict
-
-    def to_json(self) -> dict:
-        rec = {k: (v.isoformat() if isinstance(v, datetime) else v) for k, v in self.record.items()}
-        return {"id": self.id, "score": self.score, "category": self.category, "record": rec}
 
 
 def topk_rows(scores: np.ndarray, k: int) -> np.ndarray:

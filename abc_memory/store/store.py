@@ -35,7 +35,7 @@ from abc_memory import PIPELINE_VERSION, __version__
 from abc_memory.errors import StoreError
 from abc_memory.store import layout
 from abc_memory.store.categories import category_name
-from abc_memory.store.retrieval import Hit, VectorIndex
+from abc_memory.store.hits import Hit
 from abc_memory.store.schema import (
     FORMAT_MAJOR,
     FORMAT_VERSION,
@@ -584,6 +584,8 @@ class MemoryStore:
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def _index_obj(self):
+        from abc_memory.store.retrieval import VectorIndex  # DuckDB and the matrix only when retrieving
+
         if self._index is None:
             self._index = VectorIndex(self)
         return self._index

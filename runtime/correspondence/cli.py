@@ -6,18 +6,8 @@
 
 from __future__ import annotations
 
-import argparse
-
-
-def parse_point(text: str) -> tuple[float, float]:
-    parts = [p for p in text.replace(";", ",").split(",") if p.strip()]
-    try:
-        vals = tuple(float(p) for p in parts)
-    except ValueError:
-        vals = ()
-    if len(vals) != 2:
-        raise argparse.ArgumentTypeError(f"a point is x,y (2 numbers), got {text!r}")
-    return vals  # type: ignore[return-value]
+from abc_memory.cli_args import parse_point, read_image
+from abc_memory.config import add_config_args
 
 
 def register(subparsers) -> None:
@@ -37,23 +27,8 @@ def register(subparsers) -> None:
     p.add_argument("--category", default=None, help="object category (DIFT's prompt)")
     p.add_argument("--out", metavar="PNG", help="write source | target heat map side by side")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_config_args(p, ["correspondence", "dift"])
     p.set_defaults(func=run)
-
-
-def _read_rgb(path: str):
-    import cv2
-    import numpy as np
-
-    from abc_memory.errors import InputError
-
-    try:
-        data = np.fromfile(path, dtype=np.uint8)
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc})") from None
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if img is None:
-        raise InputError(f"{path}: not a readable image (PNG/JPEG expected)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
 def run(args) -> int:
@@ -63,13 +38,14 @@ def run(args) -> int:
 
     from abc_memory.errors import UserError
 
-    from . import get_backend, similarity_heatmap
+    from . import similarity_heatmap
 
     if args.dift_path and args.backend != "dift":
         raise UserError("--dift-path is only used with --backend dift")
-    src, tgt = _read_rgb(args.source), _read_rgb(args.target)
-    opts = {"model_path": args.dift_path} if args.dift_path else {}
-    backend = get_backend(args.backend, **opts)
+    from runtime.query_cli import make_backend
+
+    src, tgt = read_image(args.source), read_image(args.target)
+    backend = make_backend(args.backend, args.dift_path, args)
     res = backend.map_points(src, np.asarray(args.points, np.float32), tgt, category=args.category,
                              return_maps=bool(args.out))
     if args.out:

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from api_helpers import crop_record, handle_points
 
 from abc_memory.store import MemoryStore
 from runtime.sim.primitives import ToolSpec, render_tool_scene
+from tests.support.api_helpers import crop_record, handle_points
 
 
 @pytest.fixture(scope="session")

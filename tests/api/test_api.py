@@ -6,12 +6,12 @@ import base64
 
 import numpy as np
 import pytest
-from api_helpers import b64_npy, b64_png, crop_record, handle_points
 from fastapi.testclient import TestClient
 
 from abc_memory.store import MemoryStore
 from runtime.api.app import ApiConfig, create_app
 from runtime.grasp.candidates import Grasp, to_graspnet
+from tests.support.api_helpers import b64_npy, b64_png, crop_record, handle_points
 
 
 @pytest.fixture(scope="module")

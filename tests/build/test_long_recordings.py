@@ -27,7 +27,7 @@ from abc_memory.store import MemoryStore
 
 @pytest.fixture(scope="module")
 def rec(request) -> Path:
-    from longrec import recording
+    from tests.support.longrec import recording
 
     return recording(request.config.cache.mkdir("robo-abc-long-recording"))
 

@@ -2,26 +2,13 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent))
-from tabletop import clip, draw_hand, draw_object, grasp_clip, table  # noqa: E402
-
+from abc_memory.boxes import iou
 from abc_memory.detections import DETECTOR_IDS, match_hands_to_objects  # noqa: E402
 from abc_memory.detections.builtin import BuiltinDetector, BuiltinDetectorConfig, skin_mask  # noqa: E402
-
-
-def iou(a, b) -> float:
-    w = min(a[2], b[2]) - max(a[0], b[0])
-    h = min(a[3], b[3]) - max(a[1], b[1])
-    if w <= 0 or h <= 0:
-        return 0.0
-    i = w * h
-    return i / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - i)
+from tests.support.tabletop import clip, draw_hand, draw_object, grasp_clip, table
 
 
 @pytest.mark.parametrize("side", ["right", "left"])

@@ -1,7 +1,8 @@
 """Fixtures of the eval tests (the data helpers live in eval_data.py)."""
 
 import pytest
-from eval_data import fakes, make_foreign_dataset
+
+from tests.support.eval_data import fakes, make_foreign_dataset
 
 
 @pytest.fixture

@@ -6,13 +6,13 @@ import math
 import cv2
 import numpy as np
 import pytest
-from eval_data import fakes, make_foreign_dataset
 
 from abc_memory.errors import InputError, UserError
 from runtime.eval.agd20k import DatasetConfig, box_from_heat, open_dataset
 from runtime.eval.evaluate import CENTRE, RANDOM, EvalConfig, evaluate, random_point_in_box
 from runtime.eval.report import write_report
 from runtime.query import AffordanceQuery
+from tests.support.eval_data import fakes, make_foreign_dataset
 
 
 def make_query(fs):

@@ -13,16 +13,10 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("DO_NOT_TRACK", "1")
-os.environ.setdefault("PREFECT_HOME", tempfile.mkdtemp(prefix="robo-abc-prefect-"))
-os.environ.setdefault("PREFECT_SERVER_EPHEMERAL_STARTUP_TIMEOUT_SECONDS", "90")
-os.environ.setdefault("PREFECT_SERVER_ANALYTICS_ENABLED", "false")
-
-import pytest  # noqa: E402
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 CATEGORIES = ("cup", "mug")  # the inbox
@@ -31,19 +25,9 @@ DETECTOR = "jsonl"  # the clips' exact detections: fast and deterministic
 
 
 @pytest.fixture(scope="session")
-def prefect_api():
-    from prefect.testing.utilities import prefect_test_harness
-
-    with prefect_test_harness(server_startup_timeout=90):
-        from prefect.settings import PREFECT_API_URL
-
-        yield PREFECT_API_URL.value()
-
-
-@pytest.fixture(scope="session")
 def clips(request):
     """Two short synthetic clips per category (rendered once, then cached by pytest)."""
-    from flowclips import synthetic_clips
+    from tests.support.flowclips import synthetic_clips
 
     found = synthetic_clips(request.config.cache.mkdir("robo-abc-flow-clips"), (*CATEGORIES, EXTRA), 2)
     assert all(len(v) == 2 for v in found.values()), found

@@ -84,7 +84,7 @@ def _wait_for(pred, timeout: float, what: str, procs) -> None:
 
 @pytest.mark.server
 def test_serve_builds_a_video_dropped_into_the_inbox(request, tmp_path):
-    from flowclips import synthetic_clips
+    from tests.support.flowclips import synthetic_clips
 
     clips = synthetic_clips(request.config.cache.mkdir("robo-abc-flow-clips"), ("cup", "mug", "knife"), 2)
     inbox, store = tmp_path / "inbox", tmp_path / "store"

@@ -1,7 +1,8 @@
 """Fixtures of the query tests (the fakes live in query_fakes.py)."""
 
 import pytest
-from query_fakes import build_fake_store
+
+from tests.support.query_fakes import build_fake_store
 
 
 @pytest.fixture

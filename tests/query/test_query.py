@@ -4,11 +4,11 @@ import json
 
 import numpy as np
 import pytest
-from query_fakes import FakeBackend, FakeEncoder, object_image, scene_with
 
 from abc_memory.errors import StoreError, UserError
 from abc_memory.store import MemoryStore
 from runtime.query import AffordanceQuery, QueryConfig, box_from_mask, check_box, choose_among_first
+from tests.support.query_fakes import FakeBackend, FakeEncoder, object_image, scene_with
 
 
 def make_query(fs, **cfg):

@@ -5,11 +5,11 @@ import json
 import cv2
 import numpy as np
 import pytest
-from query_fakes import build_fake_store, object_image, scene_with
 
 import runtime.query_cli
 from robo_abc.cli import main
 from runtime.query import AffordanceQuery
+from tests.support.query_fakes import build_fake_store, object_image, scene_with
 
 
 @pytest.fixture

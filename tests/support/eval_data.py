@@ -2,21 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-if "query_fakes" in sys.modules:
-    fakes = sys.modules["query_fakes"]
-else:  # tests/query is not on sys.path when only tests/eval is collected
-    _spec = importlib.util.spec_from_file_location("query_fakes", Path(__file__).parents[1] / "query" / "query_fakes.py")
-    fakes = importlib.util.module_from_spec(_spec)
-    sys.modules["query_fakes"] = fakes
-    _spec.loader.exec_module(fakes)
+from tests.support import query_fakes as fakes
 
 
 def _write(path: Path, img: np.ndarray) -> None:
