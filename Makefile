@@ -50,12 +50,21 @@ lock:
 demo: $(STAMP)
 	$(BIN)/robo-abc demo --out demo_out
 
+# Every benchmark with the settings the README headlines (tuning seed 0, held-out seed 1 where there is one);
+# each results file records its commit and seed. Hours on 2 cores.
 bench: $(STAMP)
 	$(BIN)/python benchmarks/retrieval.py
 	$(BIN)/python benchmarks/synth.py
-	$(BIN)/python benchmarks/extraction.py
+	$(BIN)/python benchmarks/encoders.py
+	$(BIN)/python benchmarks/correspondence.py
+	$(BIN)/python benchmarks/detector.py
+	$(BIN)/python benchmarks/extraction.py --compare-previous
+	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors jsonl hoa --compare-previous --name extraction_seed1
+	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors builtin --name extraction_seed1_builtin
 	$(BIN)/python benchmarks/affordance.py
-	$(BIN)/python benchmarks/grasp.py
+	$(BIN)/python benchmarks/grasp.py --clips-per-category 3
+	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 1 --name grasp_seed1
+	$(BIN)/python benchmarks/grasp.py --name grasp_clips6
 	$(BIN)/python benchmarks/api_load.py
 	$(BIN)/python benchmarks/flows.py
 	$(BIN)/python benchmarks/long_recording.py

@@ -157,6 +157,9 @@ def main(argv=None) -> int:
         "query_p50": lat["total"]["p50_s"] <= GOALS["query_p50_s"],
     }
     name = "affordance" + ("_quick" if args.quick else "")
+    from support.common import provenance
+
+    result = {**provenance(args.seed), **result}
     (out / f"{name}.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / f"{name}.md").write_text(markdown(result))
     print((out / f"{name}.md").read_text())

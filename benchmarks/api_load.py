@@ -234,6 +234,9 @@ def main(argv=None) -> int:
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    from support.common import provenance
+
+    res = {**provenance(None, 'request mix fixed per client (client index)'), **res}
     (out / f"{args.name}.json").write_text(json.dumps(res, indent=2))
     (out / f"{args.name}.md").write_text(markdown(res))
     print(markdown(res))

@@ -200,6 +200,9 @@ def main(argv=None) -> int:
         lines.append(f"| {k} | {cross['same-category'][k]:.2f} | {cross['cross-category'][k]:.2f} |")
     lines += ["", "Synthetic flat-shaded parts on textured backgrounds: a test of the method's geometry, not a",
               "stand-in for real egocentric crops (where DIFT features are the paper's choice)."]
+    from support.common import provenance
+
+    payload = {**provenance(None, "fixed per pair in the script (render seeds 1000+i, 7000+i, 9000+i ...)"), **payload}
     path = write_results("correspondence", payload, "\n".join(lines))
     print("\n".join(lines))
     print(f"wrote {path}")

@@ -138,7 +138,9 @@ def main(argv: list[str] | None = None) -> int:
             "s_per_frame": round(float(np.median([r["s_per_frame"] for r in rs])), 4),
         }
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "detector.json").write_text(json.dumps({"summary": summary, "clips": rows}, indent=2))
+    from support.common import provenance
+
+    (args.out / "detector.json").write_text(json.dumps({**provenance(args.seed), "summary": summary, "clips": rows}, indent=2))
     lines = [
         "# Built-in detector on synthetic clips",
         "",

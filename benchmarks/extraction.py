@@ -214,6 +214,9 @@ def main(argv: list[str] | None = None) -> int:
                                "met": thr["ratio"] <= GOALS["time_ratio_max"]}
     results["goals"] = goals
     args.out.mkdir(parents=True, exist_ok=True)
+    from support.common import provenance
+
+    results = {**provenance(args.seed), **results}
     (args.out / f"{args.name}.json").write_text(json.dumps(results, indent=2) + "\n")
     (args.out / f"{args.name}.md").write_text(render_md(results))
     print((args.out / f"{args.name}.md").read_text())

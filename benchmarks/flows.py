@@ -138,7 +138,7 @@ def main(argv=None) -> int:
         r["speedup_vs_loop"] = round(base / r["wall_s"], 2) if r["wall_s"] else None
         r["same_memory_as_loop"] = tables[r["mode"]] == tables["loop"]
     load = {"start": [round(x, 1) for x in load_start], "end": [round(x, 1) for x in os.getloadavg()]}
-    payload = {"benchmark": "flows", "machine": {**machine(), "loadavg_1_5_15": load}, "clips": n, "workers": args.workers,
+    payload = {"benchmark": "flows", "seed": args.seed, "machine": {**machine(), "loadavg_1_5_15": load}, "clips": n, "workers": args.workers,
                "detector": args.detector, "clip_config": CLIP_KW, "results": rows}
     md = [f"# Flows benchmark: {n} synthetic clips, detector `{args.detector}`, {args.workers} workers",
           "", f"Machine: {payload['machine']}", "",

@@ -174,9 +174,16 @@ def _run_scene(job):
     return pair, str(getattr(_PIPE.query.backend, "id", "default"))
 
 
+def _commit() -> str:
+    from support.common import commit
+
+    return commit()
+
+
 def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup) -> dict:
     res = {
         "benchmark": "grasp",
+        "commit": _commit(),
         "quick": bool(args.quick),
         "seed": int(args.seed),
         "scenes_per_category": per,

@@ -106,7 +106,10 @@ def main() -> int:
     if goal:
         ok = goal["ratio"] <= 1.5 and goal["store_p50_ms"] <= 50
         md += ["", f"Goal at n=100,000 unfiltered (ratio <= 1.5, store p50 <= 50 ms): {'met' if ok else 'NOT met'}."]
-    write_results("retrieval", rows_out, "\n".join(md))
+    from support.common import provenance
+
+    payload = {**provenance(None, "random records seeded by the store size n"), "rows": rows_out}
+    write_results("retrieval", payload, "\n".join(md))
     return 0
 
 

@@ -85,6 +85,9 @@ def main() -> None:
     }
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    from support.common import provenance
+
+    res = {**provenance(args.seed), **res}
     (out / "synth.json").write_text(json.dumps(res, indent=2) + "\n")
     md = [
         "# Synthetic clip rendering speed",

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from abc_memory.synth import objects as O
-from abc_memory.synth.hand import HandConfig, build_hand, close_on_bar, make_hand, pose_hand
+from abc_memory.synth.hand import HandConfig, axis_rotation, build_hand, close_on_bar, make_hand, pose_hand
 
 FORMATS = ("mp4", "frames", "mcap")
 CLIP_STREAM = 1  # seed stream of clip instances; scenes use another (see scenes.SCENE_STREAM)
@@ -142,12 +142,6 @@ def _T(R=None, t=None) -> np.ndarray:
 def _rz(a: float) -> np.ndarray:
     c, s = math.cos(a), math.sin(a)
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
-def _rot(axis, a: float) -> np.ndarray:
-    from abc_memory.synth.hand import _rot as r
-
-    return r(axis, a)
 
 
 def _smooth(x: float) -> float:
@@ -347,8 +341,8 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
         p_hover = pg - fwd * config.hover_back_m + out * config.hover_out_m + np.array([0, 0, config.hover_up_m])
     p_drift = p_hover + (pg - p_hover) * config.drift_fraction
     p_start = p_hover + config.start_fraction * (shoulder - p_hover) + out * 0.05
-    R_start = _rot((0, 0, 1), s * 0.5) @ _rot(cam_right, 0.3) @ Rg
-    R_hover = _rot((0, 0, 1), s * 0.2) @ Rg
+    R_start = axis_rotation((0, 0, 1), s * 0.5) @ axis_rotation(cam_right, 0.3) @ Rg
+    R_hover = axis_rotation((0, 0, 1), s * 0.2) @ Rg
 
     n = config.n_frames
     lift = rng.uniform(*config.lift_m)
@@ -381,7 +375,7 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
         T_obj = obj_pose
         if m > 0:
             if spec.joint is None:
-                Rm = _rot(xg, tilt * m)
+                Rm = axis_rotation(xg, tilt * m)
                 P = _T(Rm @ palm_g[:3, :3], pg + move_vec * m)
                 T_obj = P @ np.linalg.inv(palm_g) @ obj_pose
             elif spec.joint["type"] == "prismatic":
@@ -392,7 +386,7 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
                 q = pull * m
                 hinge = obj_pose[:3, :3] @ np.array(spec.joint["origin"]) + obj_pose[:3, 3]
                 axis_w = obj_pose[:3, :3] @ np.array(spec.joint["axis"], float)
-                H = _T(t=hinge) @ _T(_rot(axis_w, q)) @ _T(t=-hinge)
+                H = _T(t=hinge) @ _T(axis_rotation(axis_w, q)) @ _T(t=-hinge)
                 P = H @ palm_g
         if contact_frame is None and c >= 1.0:
             contact_frame = t
@@ -411,7 +405,7 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
         w = (amps * np.sin(2 * math.pi * freqs * ts + phases)).sum(axis=1) / 1.5
         rx, ry, rz = np.radians(config.head_rotation_deg) * w[:3]
         dt = config.head_translation_m * w[3:]
-        R_off = _rot((1, 0, 0), rx) @ _rot((0, 1, 0), ry) @ _rot((0, 0, 1), rz * 0.5)
+        R_off = axis_rotation((1, 0, 0), rx) @ axis_rotation((0, 1, 0), ry) @ axis_rotation((0, 0, 1), rz * 0.5)
         C = base_cam.copy()
         C[:3, :3] = base_cam[:3, :3] @ R_off
         C[:3, 3] = base_cam[:3, 3] + base_cam[:3, :3] @ dt

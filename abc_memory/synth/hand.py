@@ -55,7 +55,8 @@ class HandConfig:
     sleeve_radius: float = 0.036
 
 
-def _rot(axis, angle) -> np.ndarray:
+def axis_rotation(axis, angle) -> np.ndarray:
+    """The 3x3 rotation by ``angle`` (radians) about ``axis`` (Rodrigues)."""
     a = np.asarray(axis, dtype=float)
     a = a / np.linalg.norm(a)
     x, y, z = a
@@ -170,7 +171,7 @@ def forward_kinematics(hand: HandModel, angles: np.ndarray) -> list[tuple[np.nda
         R = np.array(ch.base_rot)
         t = np.array(ch.base)
         for L in ch.lengths:
-            R = R @ _rot(ch.axis, angles[j])
+            R = R @ axis_rotation(ch.axis, angles[j])
             end = t + R[:, 0] * L
             out.append((t, end))
             t = end
@@ -222,7 +223,7 @@ def build_hand(hand: HandModel, client_id: int) -> int:
 
     kw = {"physicsClientId": client_id}
     palm = p.createVisualShape(p.GEOM_BOX, halfExtents=list(hand.palm_half), rgbaColor=list(hand.skin), **kw)
-    along_x = matrix_to_quat(_rot((0, 1, 0), math.pi / 2))
+    along_x = matrix_to_quat(axis_rotation((0, 1, 0), math.pi / 2))
     vis, poss, orns, parents, jtypes, axes = [], [], [], [], [], []
     idx = 0
     for ch in hand.chains:

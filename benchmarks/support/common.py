@@ -38,11 +38,22 @@ def commit() -> str:
     return head + ("-dirty" if dirty else "")
 
 
+def provenance(seed, seeds: str | None = None) -> dict:
+    """What every results file records: the commit it ran from and its seed (``seeds`` says how the
+    script draws when one number does not)."""
+    out = {"commit": commit(), "seed": seed}
+    if seeds:
+        out["seeds"] = seeds
+    return out
+
+
 def pct(values, q) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q)) if len(values) else float("nan")
 
 
 def write_results(name: str, payload, markdown: str) -> Path:
+    if isinstance(payload, dict) and "commit" not in payload:
+        payload = {**provenance(payload.get("seed")), **payload}
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
     path.write_text(json.dumps(payload, indent=2, default=str) + "\n")

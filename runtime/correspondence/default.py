@@ -377,9 +377,9 @@ def _orientation_perm(name: str, h: int) -> np.ndarray:
     the original's: the filters (box blur, Sobel, edge replicate) commute with
     the 8 symmetries of the square, and a direction 2*pi*j/H becomes j + k*H/4
     after k quarter turns and H/2 - j after a horizontal flip."""
-    from .variants import _parse
+    from .variants import parse_variant
 
-    flip, k = _parse(name)
+    flip, k = parse_variant(name)
     src = (np.arange(h) + k * h // 4) % h
     if flip:
         src = (h // 2 - src) % h
@@ -474,9 +474,9 @@ def _unit(x: np.ndarray) -> np.ndarray:
 
 def _direction(uv: np.ndarray, name: str) -> np.ndarray:
     """A direction (or object-normalised offset) expressed in variant ``name``."""
-    from .variants import _parse
+    from .variants import parse_variant
 
-    flip, k = _parse(name)
+    flip, k = parse_variant(name)
     out = uv.copy()
     if flip:
         out[..., 0] = -out[..., 0]

@@ -35,7 +35,8 @@ class Variant(NamedTuple):
     inverse_fn: Callable[[np.ndarray], np.ndarray]
 
 
-def _parse(name: str) -> tuple[bool, int]:
+def parse_variant(name: str) -> tuple[bool, int]:
+    """(flipped, quarter turns) of a variant name such as ``flip_rot90``."""
     if name not in VARIANT_NAMES:
         raise ValueError(f"unknown variant {name!r}; expected one of {', '.join(VARIANT_NAMES)}")
     flip = name.startswith("flip_")
@@ -50,14 +51,14 @@ def _rot90_points(points: np.ndarray, width: int) -> np.ndarray:
 
 def transform_image(rgb: np.ndarray, name: str) -> np.ndarray:
     """The image of variant ``name`` (contiguous copy)."""
-    flip, k = _parse(name)
+    flip, k = parse_variant(name)
     out = rgb[:, ::-1] if flip else rgb
     return np.ascontiguousarray(np.rot90(out, k))
 
 
 def transform_points(points: np.ndarray, shape: tuple[int, ...], name: str) -> np.ndarray:
     """Points of an image of ``shape`` (H, W, ...) expressed in variant ``name``."""
-    flip, k = _parse(name)
+    flip, k = parse_variant(name)
     h, w = int(shape[0]), int(shape[1])
     p = np.asarray(points, dtype=np.float64).reshape(-1, 2).copy()
     if flip:
@@ -70,7 +71,7 @@ def transform_points(points: np.ndarray, shape: tuple[int, ...], name: str) -> n
 
 def inverse_points(points: np.ndarray, shape: tuple[int, ...], name: str) -> np.ndarray:
     """Points given in variant ``name`` of an image of ``shape`` back in the original image."""
-    flip, k = _parse(name)
+    flip, k = parse_variant(name)
     h, w = int(shape[0]), int(shape[1])
     # Sizes of the image after each rotation step, to undo them in reverse.
     sizes = []

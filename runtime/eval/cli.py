@@ -40,6 +40,12 @@ def cmd_affordance(args) -> int:
     dataset = open_dataset(args.data, boxes=args.boxes, config=config.dataset, actions=args.action)
     if args.limit:
         dataset.samples = dataset.samples[: args.limit]
+    from_gt = sum(sm.box_source == "heatmap" for sm in dataset.samples)
+    if from_gt and not args.box_from_gt:
+        where = f"in {dataset.boxes_path}" if dataset.boxes_path else f"(no --boxes, no {config.dataset.boxes_file} in DATA)"
+        raise UserError(f"{from_gt} of {len(dataset.samples)} images have no query box {where}; give --boxes FILE, "
+                        "or --box-from-gt to take them from the ground-truth heat maps (an oracle input: the report "
+                        "says so in its first line)")
     query = open_query(args, query_config(args, top_k=max(config.ks())))
     res = evaluate(dataset, query, config, progress=not args.quiet)
     paths = write_report(res, dataset, args.out)
@@ -73,7 +79,10 @@ def register(subparsers) -> None:
                    help="the top-k ablation (default 1,3,5, the paper's; = eval.top_k)")
     a.add_argument("--main-k", type=int, default=None, help="k of the headline table (default 5)")
     a.add_argument("--boxes", metavar="FILE",
-                   help="JSON {image key: [x1,y1,x2,y2]} (default DATA/boxes.json if present, else boxes from GT)")
+                   help="JSON {image key: [x1,y1,x2,y2]} (default DATA/boxes.json if present)")
+    a.add_argument("--box-from-gt", action="store_true",
+                   help="images without a box in the box file take one from their ground-truth heat map: an oracle "
+                   "input, named in the report's first line (without it such images are an error)")
     a.add_argument("--box-dilation", type=float, default=None,
                    help="grow a box made from a heat map by this fraction per side (default: DatasetConfig's)")
     a.add_argument("--action", action="append", metavar="NAME",

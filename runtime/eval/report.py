@@ -73,6 +73,10 @@ def category_table(res: dict) -> list[str]:
 
 def markdown(res: dict, title: str = "Affordance evaluation") -> str:
     lat = res["latency"]
+    from_gt = sum(1 for r in res.get("images", []) if r.get("box_source") == "heatmap")
+    if from_gt:  # an oracle input: said first, where nobody can miss it
+        title = (f"{title} (ORACLE boxes: {from_gt} of {len(res.get('images', []))} query boxes from the "
+                 "ground-truth heat maps)")
     lines = [
         f"# {title}",
         "",

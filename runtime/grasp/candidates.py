@@ -292,7 +292,7 @@ def bar_rotations(
     return np.array(out)
 
 
-def _transform(points: np.ndarray, centres: np.ndarray, rots: np.ndarray) -> np.ndarray:
+def to_gripper_frames(points: np.ndarray, centres: np.ndarray, rots: np.ndarray) -> np.ndarray:
     """World points into each gripper frame: [C, N, 3] (q = R^T (p - c), as row vectors p R)."""
     return np.matmul(points[None] - centres[:, None], rots)
 
@@ -342,7 +342,7 @@ def collision_counts(
     if len(scene_points) == 0:
         return out
     for s in range(0, len(rots), chunk):
-        q = _transform(scene_points, centres[s : s + chunk], rots[s : s + chunk])
+        q = to_gripper_frames(scene_points, centres[s : s + chunk], rots[s : s + chunk])
         x, y, z = q[..., 0], q[..., 1], q[..., 2]
         w2 = widths[s : s + chunk] / 2
         half = open_half_width(widths[s : s + chunk], g)[:, None]
@@ -568,7 +568,7 @@ def _evaluate(
         return [], none
     idx = np.arange(len(rots))
     # -- push enclosure candidates ``depth`` past the first surface on the approach line
-    q = _transform(pts, centres, rots)
+    q = to_gripper_frames(pts, centres, rots)
     line = (np.abs(q[..., 1]) <= g.finger_thickness / 2) & (np.abs(q[..., 2]) <= g.finger_width / 2)
     first = np.where(line, q[..., 0], np.inf).min(axis=1)
     first = np.where(np.isfinite(first), first, 0.0)
@@ -583,7 +583,7 @@ def _evaluate(
         centres = centres - np.where(down > 0.3, lack / np.maximum(down, 1e-3), 0.0)[:, None] * rots[:, :, 0]
 
     # -- the part between the fingers: the segment of the closing line around the centre
-    q = _transform(pts, centres, rots)
+    q = to_gripper_frames(pts, centres, rots)
     x, y, z = q[..., 0], q[..., 1], q[..., 2]
     region = (
         (x <= g.tip_offset)

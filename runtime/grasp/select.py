@@ -35,9 +35,9 @@ import numpy as np
 from runtime.grasp.candidates import (
     Grasp,
     GripperConfig,
-    _transform,
     collision_counts,
     table_clearance,
+    to_gripper_frames,
     to_panda_rotation,
 )
 
@@ -159,7 +159,7 @@ def part_fractions(
     if len(points) == 0:
         return out
     for s in range(0, len(rots), chunk):
-        q = _transform(points, centres[s : s + chunk], rots[s : s + chunk])
+        q = to_gripper_frames(points, centres[s : s + chunk], rots[s : s + chunk])
         x, y, z = q[..., 0], q[..., 1], q[..., 2]
         w2 = (widths[s : s + chunk] / 2)[:, None]
         pad = (

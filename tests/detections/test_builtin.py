@@ -96,15 +96,12 @@ def test_accepts_frame_source_tuples():
 
 
 def test_on_synthetic_clip(tmp_path):
-    clips = pytest.importorskip("abc_memory.synth.clips")
     from abc_memory.detections.loaders import load_jsonl
     from abc_memory.sources import open_source
+    from abc_memory.synth import clips
 
     config = clips.ClipConfig(duration_s=1.0)
-    try:
-        d = clips.render_clip("mug", 11, tmp_path / "mug_000", "mug_000", ("mp4",), config)
-    except TypeError:  # pragma: no cover - generator API changed
-        pytest.skip("render_clip signature changed")
+    d = clips.render_clip("mug", 11, tmp_path / "mug_000", "mug_000", ("mp4",), config)
     gt = load_jsonl(d / "detections.jsonl")
     with open_source(d / "video.mp4") as src:
         dets = BuiltinDetector().detect(src)

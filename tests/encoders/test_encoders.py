@@ -74,8 +74,8 @@ def test_default_config_changes_id():
 
 @pytest.fixture(scope="module")
 def tiny_clip(tmp_path_factory):
-    torch = pytest.importorskip("torch")
-    transformers = pytest.importorskip("transformers")
+    import torch  # dependencies of the project, not optional: a missing one is a failure
+    import transformers
     folder = tmp_path_factory.mktemp("tiny-clip")
     cfg = transformers.CLIPVisionConfig(
         hidden_size=32,

@@ -183,6 +183,26 @@ def test_cli(tmp_path, monkeypatch, capsys):
     assert "no such data folder" in capsys.readouterr().err
 
 
+def test_cli_boxes_from_the_ground_truth_only_when_asked_and_then_named_first(tmp_path, monkeypatch, capsys):
+    from robo_abc.cli import main
+
+    root = tmp_path / "agd"
+    make_foreign_dataset(root, with_boxes=False)
+    fs = fakes.build_fake_store(tmp_path)
+    import runtime.query_cli
+
+    monkeypatch.setattr(runtime.query_cli, "open_query", lambda args, config=None: make_query(fs))
+    args = ["eval", "affordance", "--data", str(root), "--store", str(fs.root), "--out", str(tmp_path / "rep"),
+            "--quiet"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "have no query box" in err and "--box-from-gt" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "rep").exists()
+    assert main([*args, "--box-from-gt"]) == 0
+    first = (tmp_path / "rep" / "report.md").read_text().splitlines()[0]
+    assert first.startswith("# ") and "ORACLE boxes" in first and "ground-truth heat maps" in first
+
+
 def test_user_error_type():
     assert issubclass(InputError, UserError)
 

@@ -9,10 +9,6 @@ import json
 import cv2
 import pytest
 
-pytest.importorskip("abc_memory.synth.clips")
-pytest.importorskip("abc_memory.synth.scenes")
-pytest.importorskip("abc_memory.encoders")
-
 
 @pytest.fixture(scope="module")
 def world(tmp_path_factory):
