@@ -99,259 +99,29 @@ docstring says what that changes.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
+from dataclasses import replace
 
 import numpy as np
 
+from abc_memory.detections.builtin_clip import ClipAnalysis
+from abc_memory.detections.builtin_config import BuiltinDetectorConfig
+from abc_memory.detections.builtin_frame import (  # noqa: F401  (re-exported: the detector's API)
+    HandRegion,
+    ObjectRegion,
+    PreparedFrame,
+    box_of,
+    disk,
+    skin_mask,
+    smooth_mask,
+)
+from abc_memory.detections.ids import DETECTOR_IDS
 from abc_memory.detections.types import FrameDetections, HandDetection, ObjectDetection
 
-DETECTOR_ID = "builtin-skin-fg-v1"
+DETECTOR_ID = DETECTOR_IDS["builtin"]
 
 
-@dataclass(frozen=True)
-class BuiltinDetectorConfig:
-    #: frames are processed at this width (aspect kept); boxes are scaled back to full size
-    work_width: int = 320
-    # --- skin (YCrCb after Chai & Ngan 1999, HSV rule after Saxen & Al-Hamadi 2014's survey)
-    skin_cr: tuple[int, int] = (133, 173)
-    skin_cb: tuple[int, int] = (77, 127)
-    skin_min_luma: int = 40
-    use_hsv_rule: bool = True
-    #: hue (degrees) of skin: [0, hue_max] or [hue_wrap_min, 360)
-    skin_hue_max: float = 50.0
-    skin_hue_wrap_min: float = 335.0
-    skin_sat: tuple[float, float] = (0.08, 0.85)
-    skin_open_px: int = 3
-    skin_close_px: int = 5
-    hand_group_px: int = 9
-    min_hand_area_frac: float = 0.003
-    max_hands: int = 2
-    # --- objects (texture saliency)
-    texture_window: int = 7
-    #: mean gradient magnitude (Sobel, intensities in [0, 1]) below which a neighbourhood is smooth
-    smooth_threshold: float = 0.12
-    object_close_px: int = 5
-    min_object_area_frac: float = 0.002
-    max_object_area_frac: float = 0.6
-    max_objects: int = 4
-    # --- sleeves: smooth regions touching the bottom border (or a side border below this height fraction)
-    sleeve_side_border_from: float = 0.45
-    #: a region larger than this fraction of the frame is furniture, never a sleeve
-    sleeve_max_area_frac: float = 0.12
-    # --- contact
-    contact_dilate_px: int = 4
-    min_contact_pixels: int = 12
-    #: 'portable_object' / 'stationary_object' to force the contact type, None to infer it
-    contact_type: str | None = None
-    stationary_area_frac: float = 0.25
-    border_margin_px: int = 2
-    smoothing_window: int = 3
-    # --- clip level: the object the hand moves (camera motion compensated by table-plane homographies)
-    use_motion: bool = True
-    orb_features: int = 1500
-    ransac_px: float = 3.0
-    min_inliers: int = 25
-    #: background = median of the registered frames in [0, background_until * n)
-    background_until: float = 0.45
-    #: after the manipulation = median of the registered frames in [after_from * n, n)
-    after_from: float = 0.88
-    #: colour change (max over channels, 0-255) between background and after that counts as moved
-    change_threshold: int = 40
-    change_open_px: int = 3
-    min_moved_area_frac: float = 0.002
-    #: background pixels within this distance (px) of skin in a frame are not taken from that frame
-    #: (0: off; on the synthetic clips it removed hand ghosts but also real background, net worse)
-    background_hand_px: int = 0
-    #: erosion radius (px) that separates the arm from the object it holds before labelling
-    split_px: int = 2
-    #: skin within this distance (px) of the moved region at the end is the part of the hand holding it
-    hold_px: int = 6
-    #: a hand touches the moved object when this many of its skin pixels lie over the object's
-    #: footprint (the fingers occlude it), after dilating the hand by ``moved_contact_dilate_px``
-    moved_contact_pixels: int = 10
-    moved_contact_dilate_px: int = 6
-    #: the object has started to move from the first frame where the running median (over
-    #: ``motion_onset_frames``) of the fraction of its footprint that differs from the background
-    #: (not counting skin) exceeds ``motion_onset_frac``
-    motion_onset_frac: float = 0.1
-    motion_onset_frames: int = 5
-    #: contact starts at most this many frames before the object starts to move (grasp, then lift: the
-    #: hand passes over the object in the image before it touches it, so overlap alone fires early)
-    grasp_lead_frames: int = 6
-    #: with a moved object, per-frame sleeve/side analysis runs on every n-th frame and is voted
-    side_vote_stride: int = 5
-    # --- contact onset from the hand coming to rest (table-registered hand masks)
-    #: contact starts when the hand stops moving after its reach: the first frame after the reach where
-    #: the hand mask, registered onto the previous frame, changes by less than ``rest_change`` (XOR over
-    #: union); None: onset from the object's motion only (``grasp_lead_frames``)
-    use_hand_rest: bool = True
-    rest_change: float = 0.07
-    #: the change is measured from each frame to the one ``rest_span`` frames later (the hand stays
-    #: still from the onset on; a span over 1 also sees the slow end of the fingers' closing)
-    rest_span: int = 2
-    #: ... or less than this share of the reach's change, if that is more (fast clips: the hand's
-    #: motion per frame scales with the frame rate)
-    rest_frac: float = 0.15
-    #: the reach is the frame of largest hand-mask change (mean over ``reach_window`` frames) among
-    #: frames whose hands do not touch the frame border (a hand entering the view changes a lot too)
-    reach_window: int = 3
-    #: a reach weaker than this (XOR over union) is no reach: fall back to the object's motion onset
-    min_reach_change: float = 0.2
-    #: other local maxima of the change reaching this share of the largest are reaches too; they are
-    #: tried, strongest first (at most ``max_reaches``), until one ends next to an object that was moved
-    reach_rel: float = 0.7
-    max_reaches: int = 3
-    # --- the object at rest (with a rest onset): seen in a reference frame before the hand reaches it
-    #: the reference frame is the latest one before the onset whose hand lies farther than this (px,
-    #: work resolution) from the hand at the onset
-    reference_clear_px: int = 15
-    #: the object's footprint is what differs (``change_threshold``) between the reference frame and the
-    #: median of the clip's last ``end_frames`` frames (the object has been moved), within
-    #: ``search_px`` of the hand at the onset
-    end_frames: int = 5
-    search_px: int = 40
-    #: ... taken at least this many frames after the onset (the object needs time to be moved)
-    end_gap_frames: int = 5
-    #: end frames are brought to the reference frame's exposure (per-channel median gain over the table)
-    match_exposure: bool = True
-    #: both images are blurred (Gaussian, this size in px) before the change test: registration is
-    #: good to a pixel or two, the table's fine print is not
-    change_blur_px: int = 3
-    #: the colour test runs over the convex hull of the change and the hand at the onset (a uniform
-    #: object changes along its edges only); False: over those pixels grown by ``object_grow_px``
-    use_hull: bool = True
-    #: the object's colours are those of the changed pixels seen both in the reference frame and at the
-    #: end (False: those of the whole hull)
-    model_from_change: bool = True
-    #: ... plus, under the hand at the onset, pixels of colours rare in the ring that the end frames do
-    #: not show unchanged (the held part, hidden under the hand at the end)
-    held_part_colours: bool = True
-    #: the object's colours are grown from the hull over connected pixels within this distance (px; 0: off)
-    grow_px: int = 40
-    #: holes in the object mask are filled
-    fill_holes: bool = True
-    #: smallest object (share of the frame; a spatula's handle is thin)
-    min_held_area_frac: float = 0.0005
-    #: the mask is eroded by this many px (work resolution) at the end, as its rim is colour blends
-    #: (0: off; 1 made no difference on the synthetic clips)
-    edge_erode_px: int = 0
-    #: changed regions that reach the frame border (the arm at the end) are left out, unless nothing
-    #: else changed near the hand
-    drop_arm: bool = True
-    #: changed pieces within this distance (px) of the arm, or of the reference frame's hand (+5), are
-    #: the arm too
-    arm_grow_px: int = 6
-    #: ... except within this distance (px) of the hand at the onset, where arm and object touch
-    arm_keep_px: int = 10
-    #: the object is what (after the colour test) touches pixels within ``touch_px`` of the hand at the
-    #: onset that are next to the change or on the held part
-    touch_px: int = 12
-    #: colour test: the hull grown by ``object_grow_px``; colours (``colour_bins`` per channel) that are
-    #: ``colour_ratio`` times denser in the object's pixels than in a ring ``ring_px`` wide around the
-    #: hull (the table next to the object) are the object's
-    object_grow_px: int = 3
-    ring_px: int = 12
-    #: the ring holds unchanged pixels only (the table, not the moved object's far side)
-    ring_unchanged: bool = True
-    colour_bins: int = 8
-    colour_ratio: float = 1.5
-    #: the hand's side is where it is (left / right half of the view) in the frames before its reach,
-    #: when there are at least this many with one hand
-    min_side_frames: int = 3
-    #: after the onset, a hand stays in contact while its box overlaps the object box grown by this share
-    contact_box_grow: float = 0.2
-    # --- long recordings (builtin_stream): the clip path runs on bounded spans of hand activity
-    #: a source of at most this many frames is one span (a clip is detected as ``detect`` does); a
-    #: longer hand episode is cut into spans of this many frames
-    span_max_frames: int = 300
-    #: consecutive spans of one long episode overlap by this many frames (a grasp near a cut is whole in one)
-    span_overlap_frames: int = 90
-    #: frames before the first hand of an episode that its span starts with (the object before the reach)
-    span_pad_before: int = 30
-    #: frames after the last hand of an episode that its span keeps
-    span_pad_after: int = 15
-    #: an episode goes on through at most this many frames without a hand
-    span_max_gap: int = 10
-    #: a scene cut ends an episode: consecutive 32x18 grey thumbnails differing by more than this mean
-    #: absolute grey level (0-255); head motion within a take stays well below (measured on the
-    #: synthetic recordings, see builtin_stream)
-    cut_threshold: float = 25.0
-    #: an event within this many frames of an event of the same hand from an overlapping span is the same
-    span_dedupe_frames: int = 15
 
-
-def _disk(px: int):
-    import cv2
-
-    px = max(1, int(px))
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (px, px))
-
-
-def skin_mask(bgr: np.ndarray, config: BuiltinDetectorConfig = BuiltinDetectorConfig()) -> np.ndarray:
-    """Boolean skin mask by the explicit YCrCb (+ HSV) rules, before morphology."""
-    import cv2
-
-    from abc_memory.contact.skin import ycrcb_rule
-
-    ycrcb = cv2.cvtColor(bgr, cv2.COLOR_BGR2YCrCb)
-    m = ycrcb_rule(ycrcb, config.skin_cr, config.skin_cb, config.skin_min_luma)
-    if config.use_hsv_rule:
-        hsv = cv2.cvtColor(bgr, cv2.COLOR_BGR2HSV_FULL)
-        hue = hsv[..., 0].astype(np.float32) * (360.0 / 256.0)
-        sat = hsv[..., 1].astype(np.float32) / 255.0
-        m &= ((hue <= config.skin_hue_max) | (hue >= config.skin_hue_wrap_min)) & (
-            (sat >= config.skin_sat[0]) & (sat <= config.skin_sat[1])
-        )
-    return m
-
-
-def smooth_mask(bgr: np.ndarray, config: BuiltinDetectorConfig = BuiltinDetectorConfig()) -> np.ndarray:
-    """Boolean mask of low-texture neighbourhoods (candidate object surfaces)."""
-    import cv2
-
-    f = bgr.astype(np.float32) / 255.0
-    gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3)
-    mag = np.sqrt((gx * gx + gy * gy).max(axis=2))
-    k = max(3, int(config.texture_window) | 1)
-    energy = cv2.blur(mag, (k, k))
-    return energy < config.smooth_threshold
-
-
-@dataclass
-class _Hand:
-    mask: np.ndarray
-    box: tuple[int, int, int, int]  # work-resolution x1, y1, x2, y2 (exclusive)
-    area: int
-    fill: float
-    side: str = "right"
-
-
-@dataclass
-class _Object:
-    mask: np.ndarray
-    box: tuple[int, int, int, int]
-    area: int
-    score: float
-
-
-def _box_of(mask: np.ndarray) -> tuple[int, int, int, int]:
-    ys, xs = np.nonzero(mask)
-    return int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
-
-
-@dataclass(frozen=True)
-class PreparedFrame:
-    """A frame at work resolution: its original shape, the small image, scale, skin mask and hands."""
-
-    shape: tuple
-    small: np.ndarray
-    scale: float
-    skin: np.ndarray
-    hands: list
-
-
-class BuiltinDetector:
+class BuiltinDetector(ClipAnalysis):
     """Skin-colour hands, texture-saliency objects, contact from overlap. See the module docstring."""
 
     id = DETECTOR_ID
@@ -365,14 +135,14 @@ class BuiltinDetector:
 
     # ---- one frame ----
 
-    def _hands(self, skin: np.ndarray) -> list[_Hand]:
+    def _hands(self, skin: np.ndarray) -> list[HandRegion]:
         import cv2
 
         cfg = self.config
         m = skin.astype(np.uint8)
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.skin_open_px))
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(cfg.skin_close_px))
-        grouped = cv2.dilate(m, _disk(cfg.hand_group_px))
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, disk(cfg.skin_open_px))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, disk(cfg.skin_close_px))
+        grouped = cv2.dilate(m, disk(cfg.hand_group_px))
         n, labels = cv2.connectedComponents(grouped, connectivity=8)
         min_area = cfg.min_hand_area_frac * m.size
         hands = []
@@ -381,9 +151,9 @@ class BuiltinDetector:
             area = int(pix.sum())
             if area < min_area:
                 continue
-            box = _box_of(pix)
+            box = box_of(pix)
             fill = area / max((box[2] - box[0]) * (box[3] - box[1]), 1)
-            hands.append(_Hand(mask=pix, box=box, area=area, fill=fill))
+            hands.append(HandRegion(mask=pix, box=box, area=area, fill=fill))
         hands.sort(key=lambda h: -h.area)
         return hands[: cfg.max_hands]
 
@@ -392,13 +162,13 @@ class BuiltinDetector:
         import cv2
 
         cfg = self.config
-        smooth = smooth_mask(bgr, cfg) & ~cv2.dilate(skin.astype(np.uint8), _disk(3)).astype(bool)
-        m = cv2.morphologyEx(smooth.astype(np.uint8), cv2.MORPH_OPEN, _disk(3))
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
+        smooth = smooth_mask(bgr, cfg) & ~cv2.dilate(skin.astype(np.uint8), disk(3)).astype(bool)
+        m = cv2.morphologyEx(smooth.astype(np.uint8), cv2.MORPH_OPEN, disk(3))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, disk(cfg.object_close_px))
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         total = m.size
         out = []
-        grow = _disk(max(3, cfg.texture_window // 2 * 2 + 1))
+        grow = disk(max(3, cfg.texture_window // 2 * 2 + 1))
         for k in range(1, n):
             area = int(stats[k, cv2.CC_STAT_AREA])
             if area < cfg.min_object_area_frac * total or area > cfg.max_object_area_frac * total:
@@ -407,7 +177,7 @@ class BuiltinDetector:
             out.append((reg, area))
         return out
 
-    def _is_sleeve(self, reg: np.ndarray, hands: list[_Hand]) -> bool:
+    def _is_sleeve(self, reg: np.ndarray, hands: list[HandRegion]) -> bool:
         import cv2
 
         cfg = self.config
@@ -419,10 +189,10 @@ class BuiltinDetector:
         touches = reg[h - b :, :].any() or reg[from_y:, :b].any() or reg[from_y:, w - b :].any()
         if not touches:
             return False
-        near = cv2.dilate(reg.astype(np.uint8), _disk(2 * cfg.contact_dilate_px + 1)).astype(bool)
+        near = cv2.dilate(reg.astype(np.uint8), disk(2 * cfg.contact_dilate_px + 1)).astype(bool)
         return any((near & hd.mask).any() for hd in hands)
 
-    def _side(self, hand: _Hand, sleeve: np.ndarray | None, width: int) -> str:
+    def _side(self, hand: HandRegion, sleeve: np.ndarray | None, width: int) -> str:
         cx = (hand.box[0] + hand.box[2]) / 2
         if sleeve is not None and sleeve.any():
             ys, xs = np.nonzero(sleeve)
@@ -443,18 +213,18 @@ class BuiltinDetector:
         size = (max(1, round(W * scale)), max(1, round(H * scale)))
         return cv2.resize(bgr, size, interpolation=cv2.INTER_AREA), scale
 
-    def _frame_objects(self, small: np.ndarray, skin: np.ndarray, hands: list[_Hand]):
+    def _frame_objects(self, small: np.ndarray, skin: np.ndarray, hands: list[HandRegion]):
         """Texture-saliency objects and sleeves of one frame (work resolution)."""
-        objects: list[_Object] = []
+        objects: list[ObjectRegion] = []
         sleeves: list[np.ndarray] = []
         for reg, area in self._regions(small, skin):
             if hands and self._is_sleeve(reg, hands):
                 sleeves.append(reg)
                 continue
-            box = _box_of(reg)
+            box = box_of(reg)
             fill = area / max((box[2] - box[0]) * (box[3] - box[1]), 1)
             objects.append(
-                _Object(mask=reg, box=box, area=area, score=float(np.clip(0.5 + 0.5 * fill, 0, 1)))
+                ObjectRegion(mask=reg, box=box, area=area, score=float(np.clip(0.5 + 0.5 * fill, 0, 1)))
             )
         objects.sort(key=lambda o: -o.area)
         return objects[: self.config.max_objects], sleeves
@@ -464,8 +234,8 @@ class BuiltinDetector:
         frame: int,
         shape,
         scale: float,
-        hands: list[_Hand],
-        objects: list[_Object],
+        hands: list[HandRegion],
+        objects: list[ObjectRegion],
         sleeves,
         w: int,
         h: int,
@@ -482,8 +252,8 @@ class BuiltinDetector:
 
         out_objects = [ObjectDetection(box=full(o.box), score=o.score) for o in objects]
         out_hands = []
-        ring = _disk(2 * cfg.contact_dilate_px + 1)
-        touch = _disk(2 * cfg.moved_contact_dilate_px + 1) if moved else ring
+        ring = disk(2 * cfg.contact_dilate_px + 1)
+        touch = disk(2 * cfg.moved_contact_dilate_px + 1) if moved else ring
         need = cfg.moved_contact_pixels if moved else cfg.min_contact_pixels
         for hd in hands:
             sleeve = None
@@ -527,383 +297,6 @@ class BuiltinDetector:
         objects, sleeves = self._frame_objects(small, skin, hands)
         h, w = small.shape[:2]
         return self._assemble(frame, bgr.shape, scale, hands, objects, sleeves, w, h)
-
-    # ---- clip level: the object that the hand moves ----
-
-    def _register(self, smalls: list[np.ndarray], skins: list[np.ndarray]) -> list[np.ndarray | None]:
-        """Homography of every frame onto frame 0 (table plane; skin masked out), or None if it fails."""
-        import cv2
-
-        cfg = self.config
-        orb = cv2.ORB_create(nfeatures=cfg.orb_features)
-        matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
-
-        def feats(k):
-            grey = cv2.cvtColor(smalls[k], cv2.COLOR_BGR2GRAY)
-            mask = (~cv2.dilate(skins[k].astype(np.uint8), _disk(9)).astype(bool)).astype(np.uint8) * 255
-            return orb.detectAndCompute(grey, mask)
-
-        kp0, d0 = feats(0)
-        out: list[np.ndarray | None] = [np.eye(3)]
-        for k in range(1, len(smalls)):
-            kp, d = feats(k)
-            H = None
-            if d is not None and d0 is not None and len(kp) >= 8:
-                pairs = matcher.knnMatch(d, d0, k=2)
-                good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < 0.75 * m[1].distance]
-                if len(good) >= cfg.min_inliers:
-                    src = np.float32([kp[m.queryIdx].pt for m in good])
-                    dst = np.float32([kp0[m.trainIdx].pt for m in good])
-                    H, inl = cv2.findHomography(src, dst, cv2.RANSAC, cfg.ransac_px)
-                    if H is None or inl is None or int(inl.sum()) < cfg.min_inliers:
-                        H = None
-            out.append(H)
-        return out
-
-    def _moved_object(self, smalls, skins, homs) -> tuple[np.ndarray, np.ndarray] | None:
-        """``(mask, background)`` in frame-0 coordinates: what moved between the start and the end of the
-        clip next to a hand, and the median background before it moved; None if nothing did."""
-        import cv2
-
-        cfg = self.config
-        n = len(smalls)
-        h, w = smalls[0].shape[:2]
-        ok = [k for k in range(n) if homs[k] is not None]
-        before = [k for k in ok if k < max(1, int(cfg.background_until * n))]
-        after = [k for k in ok if k >= int(cfg.after_from * n)]
-        if len(before) < 3 or len(after) < 2:
-            return None
-
-        def stack(ks, avoid_hands: bool):
-            imgs, valid = [], np.ones((h, w), bool)
-            ones = np.full((h, w), 255, np.uint8)
-            for k in ks:
-                img = cv2.warpPerspective(smalls[k], homs[k], (w, h), flags=cv2.INTER_LINEAR).astype(
-                    np.float32
-                )
-                if avoid_hands:
-                    # a hand that lingers (hovering before the grasp) would leave a ghost in the median
-                    near = cv2.warpPerspective(
-                        skins[k].astype(np.uint8), homs[k], (w, h), flags=cv2.INTER_NEAREST
-                    )
-                    near = cv2.dilate(near, _disk(2 * cfg.background_hand_px + 1)).astype(bool)
-                    img[near] = np.nan
-                imgs.append(img)
-                valid &= cv2.warpPerspective(ones, homs[k], (w, h), flags=cv2.INTER_NEAREST) > 0
-            st = np.stack(imgs)
-            med = np.nanmedian(st, axis=0) if avoid_hands else np.median(st, axis=0)
-            if avoid_hands:  # pixels always near a hand: plain median
-                med = np.where(np.isnan(med), np.median(np.nan_to_num(st, nan=0.0), axis=0), med)
-            return med.astype(np.uint8), valid
-
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels are handled above
-            bg, v1 = stack(before, cfg.background_hand_px > 0)
-        end, v2 = stack(after, False)
-        valid = cv2.erode((v1 & v2).astype(np.uint8), _disk(5)).astype(bool)
-        change = np.abs(end.astype(np.int16) - bg.astype(np.int16)).max(axis=2) > cfg.change_threshold
-        end_skin = skin_mask(end, cfg)
-        skin_any = cv2.dilate((end_skin | skin_mask(bg, cfg)).astype(np.uint8), _disk(5)).astype(bool)
-        m = (change & valid & ~skin_any).astype(np.uint8)
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.change_open_px))
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
-        # label as is; if every candidate touches the border, erode first: the arm and the held object
-        # can touch at the wrist, and once apart the arm reaches the border while the object does not
-        near_hand = cv2.dilate(end_skin.astype(np.uint8), _disk(31)).astype(bool)
-        inner = np.zeros((h, w), bool)
-        b = cfg.border_margin_px + 1
-        inner[b : h - b, b : w - b] = True
-        for split in (0, cfg.split_px):
-            cut = cv2.erode(m, _disk(2 * split + 1)) if split else m
-            n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(cut, connectivity=8)
-            border = cv2.dilate((~valid | ~inner).astype(np.uint8), _disk(2 * split + 3)).astype(bool)
-            arm = np.zeros((h, w), bool)
-            kept = []
-            for k in range(1, n_cc):
-                comp = labels == k
-                if (comp & border).any():
-                    arm |= comp  # the arm (it leaves the frame) or a registration artefact at the edge
-                    continue
-                if (
-                    stats[k, cv2.CC_STAT_AREA] < cfg.min_moved_area_frac * h * w
-                    or not (comp & near_hand).any()
-                ):
-                    continue
-                kept.append(comp)
-            if kept:
-                break
-        keep = np.zeros((h, w), bool)
-        grow = _disk(2 * split + 3)
-        arm = cv2.dilate(arm.astype(np.uint8), grow).astype(bool)
-        for comp in kept:
-            comp = cv2.dilate(comp.astype(np.uint8), grow).astype(bool) & (m > 0) & ~arm
-            # the hull of the region and the fingers holding it at the end fills the hole the hand leaves
-            # in the change mask (the part it holds is hidden under it)
-            hold = end_skin & cv2.dilate(comp.astype(np.uint8), _disk(2 * cfg.hold_px + 1)).astype(bool)
-            pts = np.argwhere(comp | hold)[:, ::-1].astype(np.int32)
-            hull = cv2.convexHull(pts)
-            canvas = keep.astype(np.uint8)
-            cv2.fillConvexPoly(canvas, hull, 1)
-            keep = canvas.astype(bool)
-        return (keep, bg) if keep.any() else None
-
-    def _motion_onset(self, smalls, skins, homs, footprint, background) -> int | None:
-        """First frame where the object has visibly left its place (see ``motion_onset_frac``)."""
-        import cv2
-
-        cfg = self.config
-        h, w = smalls[0].shape[:2]
-        area = max(int(footprint.sum()), 1)
-        fracs = []
-        for k in range(len(smalls)):
-            warped = cv2.warpPerspective(smalls[k], homs[k], (w, h), flags=cv2.INTER_LINEAR)
-            skin = cv2.warpPerspective(skins[k].astype(np.uint8), homs[k], (w, h), flags=cv2.INTER_NEAREST)
-            skin = cv2.dilate(skin, _disk(5)).astype(bool)
-            diff = (
-                np.abs(warped.astype(np.int16) - background.astype(np.int16)).max(axis=2)
-                > cfg.change_threshold
-            )
-            fracs.append(float((diff & footprint & ~skin).sum()) / area)
-        win = max(1, int(cfg.motion_onset_frames))
-        for k in range(len(fracs) - win + 1):
-            if float(np.median(fracs[k : k + win])) > cfg.motion_onset_frac:
-                # the first frame of the window that is itself above the threshold
-                return next(j for j in range(k, k + win) if fracs[j] > cfg.motion_onset_frac)
-        return None
-
-    def _registered_hands(self, hands, homs, w, h) -> list[np.ndarray]:
-        import cv2
-
-        out = []
-        for k in range(len(hands)):
-            m = np.zeros((h, w), np.uint8)
-            for hd in hands[k]:
-                m |= hd.mask.astype(np.uint8)
-            out.append(cv2.warpPerspective(m, homs[k], (w, h), flags=cv2.INTER_NEAREST) > 0)
-        return out
-
-    def _rest_onset(self, hands: list[list[_Hand]], masks: list[np.ndarray], w: int, h: int) -> int | None:
-        """First frame after the hand's reach where it comes to rest (see ``rest_change``), or None.
-        ``masks``: each frame's hand mask registered onto frame 0."""
-        return self._reach_and_rest(hands, masks, w, h)[1]
-
-    def _reach_and_rest(self, hands, masks, w: int, h: int) -> tuple[int | None, int | None]:
-        """``(reach frame, rest onset)`` of the strongest reach; see :meth:`_rest_onset`."""
-        cands = self._reach_candidates(hands, masks, w, h)
-        return cands[0] if cands else (None, None)
-
-    def _reach_candidates(self, hands, masks, w: int, h: int) -> list[tuple[int, int]]:
-        """``(reach, rest onset)`` pairs, strongest reach first: local maxima of the hand-mask change of at
-        least ``reach_rel`` of the largest, each with the first rest after it."""
-        cfg = self.config
-        n = len(hands)
-        b = cfg.border_margin_px
-        border = [
-            not hands[k]
-            or any(x1 <= b or y1 <= b or x2 >= w - b or y2 >= h - b for x1, y1, x2, y2 in (hd.box for hd in hands[k]))
-            for k in range(n)
-        ]
-        change = np.ones(n)
-        change[0] = 0.0  # no frame before the first
-        for k in range(1, n):
-            union = int((masks[k] | masks[k - 1]).sum())
-            if union:
-                change[k] = float((masks[k] ^ masks[k - 1]).sum()) / union
-        win = max(1, int(cfg.reach_window))
-        mean = np.convolve(change, np.ones(win) / win, mode="same")
-        cands = [k for k in range(1, n) if not border[k] and not border[k - 1]]
-        if not cands:
-            return []
-        top = max(float(mean[k]) for k in cands)
-        if top < cfg.min_reach_change:
-            return []
-        peaks = [
-            k
-            for k in cands
-            if mean[k] >= cfg.reach_rel * top and mean[k] >= mean[k - 1] and (k + 1 == n or mean[k] >= mean[k + 1])
-        ]
-        span = max(1, int(cfg.rest_span))
-        ahead = np.ones(n)  # change from frame k to frame k + span: the hand stays still from k on
-        for k in range(n - span):
-            union = int((masks[k] | masks[k + span]).sum())
-            if union:
-                ahead[k] = float((masks[k] ^ masks[k + span]).sum()) / union
-        out = []
-        for reach in sorted(peaks, key=lambda k: (-mean[k], k)):
-            level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
-            rest = next((k for k in range(reach, n) if ahead[k] < level and not border[k]), None)
-            if rest is not None and all(rest != r for _, r in out):
-                out.append((reach, rest))
-        return out
-
-    def _rest_object(self, smalls, skins, homs, hmasks, onset: int, debug: dict | None = None) -> np.ndarray | None:
-        """The held object at rest, in frame-0 coordinates (see ``reference_clear_px``), or None.
-        ``debug``: a dict that receives the intermediate images and masks (for inspection)."""
-        debug = {} if debug is None else debug
-        import cv2
-
-        cfg = self.config
-        n = len(smalls)
-        h, w = smalls[0].shape[:2]
-        at_onset = hmasks[onset].astype(np.uint8)
-        if not at_onset.any():
-            return None
-        near = cv2.dilate(at_onset, _disk(2 * cfg.reference_clear_px + 1)).astype(bool)
-        ref_k = max((k for k in range(onset) if not (hmasks[k] & near).any()), default=None)
-        ends = list(range(max(onset + cfg.end_gap_frames, n - cfg.end_frames), n))
-        debug["ref_k"] = ref_k
-        if ref_k is None or len(ends) < 2:
-            return None
-        ones = np.full((h, w), 255, np.uint8)
-
-        def warp(img, k, flags=cv2.INTER_LINEAR):
-            return cv2.warpPerspective(img, homs[k], (w, h), flags=flags)
-
-        ref = warp(smalls[ref_k], ref_k)
-        valid = warp(ones, ref_k, cv2.INTER_NEAREST) > 0
-        skin_end = np.zeros((h, w), bool)
-        for k in ends:
-            valid &= warp(ones, k, cv2.INTER_NEAREST) > 0
-            skin_end |= warp(skins[k].astype(np.uint8), k, cv2.INTER_NEAREST) > 0
-        valid = cv2.erode(valid.astype(np.uint8), _disk(5)).astype(bool)
-        skin_any = cv2.dilate(
-            (skin_end | (warp(skins[ref_k].astype(np.uint8), ref_k, cv2.INTER_NEAREST) > 0)).astype(np.uint8), _disk(5)
-        ).astype(bool)
-        ref_f = ref.astype(np.float32)
-        stat = valid & ~skin_any & (ref_f.min(axis=2) > 8)
-        imgs = []
-        for k in ends:
-            img = warp(smalls[k], k).astype(np.float32)
-            if cfg.match_exposure and stat.sum() > 100:
-                # exposure changes over a clip (auto exposure, lighting): one gain per channel, the
-                # median ratio over the table, brings the frame to the reference's exposure
-                gain = np.median(img[stat] / ref_f[stat], axis=0)
-                img = img / np.maximum(gain, 1e-3)
-            imgs.append(img)
-        end = np.clip(np.median(np.stack(imgs), axis=0), 0, 255).astype(np.uint8)
-        k_blur = max(1, int(cfg.change_blur_px)) | 1
-        a_img = cv2.GaussianBlur(ref, (k_blur, k_blur), 0).astype(np.int16)
-        e_img = cv2.GaussianBlur(end, (k_blur, k_blur), 0).astype(np.int16)
-        change = np.abs(e_img - a_img).max(axis=2) > cfg.change_threshold
-        m = (change & valid & ~skin_any).astype(np.uint8)
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(cfg.change_open_px))
-        search = cv2.dilate(at_onset, _disk(2 * cfg.search_px + 1)).astype(bool)
-        # what changed next to the hand: the object's old and new places, and the arm; the colour test
-        # below keeps the pixels that look like the object in the reference frame
-        cand = (m > 0) & search
-        if cfg.drop_arm:
-            # the arm at the end (a changed region that leaves the frame) is no object; it covers the
-            # table next to the object, whose shapes would pass the colour test below
-            n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-            b = cfg.border_margin_px + 1
-            edge = np.zeros((h, w), bool)
-            edge[:b, :] = edge[-b:, :] = True
-            edge[:, :b] = edge[:, -b:] = True
-            edge |= cv2.dilate((~valid).astype(np.uint8), _disk(3)).astype(bool)
-            arm_ids = np.unique(labels[edge & (m > 0)])
-            arm = np.isin(labels, arm_ids[arm_ids > 0])
-            # bits of the arm cut off by the skin gap at the wrist go with it
-            near_arm = cv2.dilate(arm.astype(np.uint8), _disk(2 * cfg.arm_grow_px + 1)).astype(bool)
-            # the sleeve of the hand in the reference frame (next to its skin) changed too
-            ref_hand = warp(skins[ref_k].astype(np.uint8), ref_k, cv2.INTER_NEAREST)
-            near_arm |= cv2.dilate(ref_hand, _disk(2 * (cfg.arm_grow_px + 5) + 1)).astype(bool)
-            n_c, lab_c = cv2.connectedComponents(cand.astype(np.uint8), connectivity=8)
-            arm_c = np.unique(lab_c[near_arm & cand])
-            drop = np.isin(lab_c, arm_c[arm_c > 0]) | arm
-            if cfg.arm_keep_px > 0:
-                # next to the hand the object and the arm touch: keep that part (the colour test sorts
-                # it out: the sleeve's colours are seen at the end only)
-                drop &= ~cv2.dilate(at_onset, _disk(2 * cfg.arm_keep_px + 1)).astype(bool)
-            if (cand & ~drop).sum() >= cfg.min_held_area_frac * h * w:
-                cand &= ~drop
-        debug.update(ref=ref, end=end, change=m > 0, cand=cand)
-        if cand.sum() < cfg.min_held_area_frac * h * w:
-            return None
-        seeds = cand | hmasks[onset]
-        if cfg.use_hull:
-            # the change outlines the object (a uniform object changes only along its edges): its convex
-            # hull, with what the hand covers at the onset, holds the object and some table
-            pts = np.argwhere(seeds)[:, ::-1].astype(np.int32)
-            canvas = np.zeros((h, w), np.uint8)
-            cv2.fillConvexPoly(canvas, cv2.convexHull(pts), 1)
-            region = canvas.astype(bool)
-        else:
-            region = seeds
-        region = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.object_grow_px + 1)).astype(bool) & valid
-        ring = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.ring_px + 1)).astype(bool) & ~region & valid
-        ref_skin = warp(cv2.dilate(skins[ref_k].astype(np.uint8), _disk(7)), ref_k, cv2.INTER_NEAREST) > 0
-        ring &= ~ref_skin
-        if cfg.ring_unchanged:
-            # the table around the hull is what did not change: the moved object's far side (outside the
-            # hull when it is larger than the search area) is left out of the table's colours
-            ring &= ~cv2.dilate((m > 0).astype(np.uint8), _disk(5)).astype(bool)
-        region &= ~ref_skin  # the hand elsewhere in the reference frame is no object
-        if region.sum() < 10 or ring.sum() < 10:
-            return None
-        q = (ref.astype(np.int32) * cfg.colour_bins) // 256
-        code = (q[..., 0] * cfg.colour_bins + q[..., 1]) * cfg.colour_bins + q[..., 2]
-        nb = cfg.colour_bins**3
-        # the object's colours: those of the changed pixels (not of the whole hull, which holds table
-        # shapes too), when there are enough of them
-        model = region & cand if cfg.model_from_change and (region & cand).sum() >= 30 else region
-        d_in = np.bincount(code[model], minlength=nb) / model.sum()
-        if cfg.model_from_change and model is not region:
-            # a colour of the object is seen in the changed pixels both before (its old place) and at
-            # the end (its new place); a table shape it uncovers or covers is seen in one of them only
-            qe = (end.astype(np.int32) * cfg.colour_bins) // 256
-            code_e = (qe[..., 0] * cfg.colour_bins + qe[..., 1]) * cfg.colour_bins + qe[..., 2]
-            d_end = np.bincount(code_e[model], minlength=nb) / model.sum()
-            d_in = np.minimum(d_in, d_end)
-        held_obj = np.zeros((h, w), bool)
-        if cfg.held_part_colours and model is not region:
-            # the part the hand holds is under the hand at the end, so the rule above misses its colours:
-            # under the hand at the onset, pixels of colours rare in the ring are object too
-            held = hmasks[onset] & region
-            if held.sum() >= 30:
-                d_held = np.bincount(code[held], minlength=nb) / held.sum()
-                d_ring0 = np.bincount(code[ring], minlength=nb) / ring.sum()
-                held_obj = held & (d_held > cfg.colour_ratio * d_ring0)[code]
-                # ... where the end frames do not show the same thing (the part moved or is still under
-                # the hand): table shapes the hand covered at the onset are back in view, unchanged
-                hidden = cv2.dilate(skin_end.astype(np.uint8), _disk(5)).astype(bool)
-                held_obj &= change | hidden
-        d_ring = np.bincount(code[ring], minlength=nb) / ring.sum()
-        obj_bins = d_in > cfg.colour_ratio * d_ring
-        obj = (region & obj_bins[code]) | held_obj
-        debug.update(region=region, colour=obj)
-        if cfg.grow_px > 0:
-            # the object's colours continue beyond the hull (a pan's body far from its handle): pixels of
-            # those colours within ``grow_px`` of the hull, connected to it, are the object too
-            near = cv2.dilate(region.astype(np.uint8), _disk(2 * cfg.grow_px + 1)).astype(bool) & valid
-            grown = (obj_bins[code] & near & ~ref_skin) | obj
-            n_g, lab_g = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
-            ids = np.unique(lab_g[obj])
-            obj = np.isin(lab_g, ids[ids > 0])
-        obj = cv2.morphologyEx(obj.astype(np.uint8), cv2.MORPH_OPEN, _disk(3))
-        obj = cv2.morphologyEx(obj, cv2.MORPH_CLOSE, _disk(cfg.object_close_px))
-        n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(obj, connectivity=8)
-        touch = cv2.dilate(at_onset, _disk(2 * cfg.touch_px + 1)).astype(bool)
-        # next to the hand, and next to the change or on the held part (a thin object that the hand
-        # lifts towards the camera hardly changes)
-        touch &= cv2.dilate(cand.astype(np.uint8), _disk(7)).astype(bool) | held_obj
-        keep = np.zeros((h, w), bool)
-        for k in range(1, n_cc):
-            comp = labels == k
-            if stats[k, cv2.CC_STAT_AREA] >= cfg.min_held_area_frac * h * w and (comp & touch).any():
-                keep |= comp
-        if keep.any() and cfg.edge_erode_px > 0:
-            # the rim pixels are blends of the object and the table (blur, anti-aliasing, shadow) and
-            # pass the colour test; a box around them is too large by about a pixel each side
-            keep = cv2.erode(keep.astype(np.uint8), _disk(2 * cfg.edge_erode_px + 1)).astype(bool)
-        if keep.any() and cfg.fill_holes:
-            # holes (a mug's opening, a specular patch) are part of the object's box anyway
-            inv = (~keep).astype(np.uint8)
-            n_cc, labels = cv2.connectedComponents(inv, connectivity=4)
-            outside = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
-            keep |= ~np.isin(labels, outside) & (labels > 0)
-        return keep if keep.any() else None
 
     def detect(self, frames: Iterable) -> dict[int, FrameDetections]:
         """Detections for every frame: ``frames`` is a frame source, ``(index, t, bgr)`` tuples, or BGR arrays."""
@@ -973,7 +366,7 @@ class BuiltinDetector:
                 footprint.astype(np.uint8), np.linalg.inv(filled[k]), (w, h), flags=cv2.INTER_NEAREST
             ).astype(bool)
             if mask.any():
-                objects = [_Object(mask=mask, box=_box_of(mask), area=int(mask.sum()), score=0.9)]
+                objects = [ObjectRegion(mask=mask, box=box_of(mask), area=int(mask.sum()), score=0.9)]
             touching = objects if k >= first_contact else []
             det = self._assemble(index, shapes[k], scales[k], hands[k], touching, [], w, h, moved=True)
             if not touching and objects:
@@ -1035,7 +428,7 @@ class BuiltinDetector:
             if not mask.any():
                 out[index] = det
                 continue
-            o = _Object(mask=mask, box=_box_of(mask), area=int(mask.sum()), score=0.9)
+            o = ObjectRegion(mask=mask, box=box_of(mask), area=int(mask.sum()), score=0.9)
             inv = 1.0 / scales[k]
             H_full, W_full = shapes[k][:2]
             ob = (o.box[0] * inv, o.box[1] * inv, min(o.box[2] * inv, W_full), min(o.box[3] * inv, H_full))
@@ -1057,7 +450,7 @@ class BuiltinDetector:
             out[index] = replace(det, hands=tuple(hands_out), objects=(odet,))
         return out
 
-    def _contact_type(self, obj: _Object, w: int, h: int) -> str:
+    def _contact_type(self, obj: ObjectRegion, w: int, h: int) -> str:
         m = self.config.border_margin_px
         x1, y1, x2, y2 = obj.box
         on_border = x1 <= m or y1 <= m or x2 >= w - m or y2 >= h - m

@@ -1,50 +1,32 @@
-"""Grasp candidates for a parallel-jaw gripper (the Franka hand): the built-in antipodal
-sampler on a point cloud, and import of AnyGrasp / graspnetAPI ``GraspGroup`` arrays.
-
-Gripper frame (graspnetAPI's convention, used for every :class:`Grasp` here):
-x = approach direction (from the palm towards the object), y = closing direction
-(the line the fingers move along), z = x cross y. ``translation`` is the grasp
-centre: the midpoint between the two fingertip pads. The Franka hand's own frame
-(``panda_hand``/``panda_grasptarget``) has z = approach, y = closing, so its rotation
-is ``[-z, y, x]`` of ours (:func:`to_panda_rotation`).
-
-GraspGroup rows (N x 17): score, width, height, depth, rotation (9, row-major 3x3),
-translation (3), object id. graspnetAPI's translation is the gripper's reference
-point at the object surface and the fingers reach ``depth`` further along the
-approach, so the fingertip midpoint is ``t + depth * x``; :func:`from_graspnet`
-applies that shift and :func:`to_graspnet` undoes it.
-"""
+"""The built-in antipodal grasp sampler on a point cloud (the grasp model is :mod:`runtime.grasp.model`,
+the gripper geometry :mod:`runtime.grasp.gripper_geometry`; both re-exported here)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from abc_memory.errors import InputError
-
-GRASPNET_COLUMNS = 17
-
-
-@dataclass(frozen=True)
-class GripperConfig:
-    """Franka hand geometry in the gripper frame (metres)."""
-
-    max_width: float = 0.08  # maximum opening between the finger pads
-    finger_depth: float = 0.04  # length of the finger pads along the approach
-    tip_offset: float = 0.007  # fingertips lie this far beyond the grasp centre
-    finger_thickness: float = 0.02  # along the closing axis
-    finger_width: float = 0.02  # along the gripper z axis
-    palm_offset: float = 0.047  # grasp centre -> palm face, along -approach
-    palm_depth: float = 0.06
-    palm_width: float = 0.21  # along closing
-    palm_height: float = 0.065  # along gripper z
-    open_clearance: float = 0.012  # each finger opens this much wider than the object ...
-    # ... or, for a part too wide for that, as wide as the hand opens, if that leaves this much
-    min_open_clearance: float = 0.012
-    # observed points this close outside the enclosed part's edges still count as the part
-    # (voxel averaging and depth noise move surface points by a few millimetres)
-    collision_tolerance: float = 0.004
+from runtime.grasp.gripper_geometry import (
+    bar_rotations,
+    collision_counts,
+    frames_from_axes,
+    pca_frames,
+    table_clearance,
+    to_gripper_frames,
+    unit,
+    usable_width,
+    voxel_downsample,
+)
+from runtime.grasp.model import (  # noqa: F401  (re-exported: the grasp model lived here)
+    GRASPNET_COLUMNS,
+    Grasp,
+    GripperConfig,
+    from_graspnet,
+    orthonormalize,
+    to_graspnet,
+    to_panda_rotation,
+)
 
 
 @dataclass(frozen=True)
@@ -120,248 +102,6 @@ class SamplerConfig:
     seed: int = 0
 
 
-@dataclass
-class Grasp:
-    """A 7-DoF parallel-jaw grasp: rotation (x approach, y closing), centre, width, score."""
-
-    rotation: np.ndarray
-    translation: np.ndarray
-    width: float
-    score: float = 0.0
-    source: str = "antipodal"
-    info: dict = field(default_factory=dict)
-
-    @property
-    def approach(self) -> np.ndarray:
-        return self.rotation[:, 0]
-
-    @property
-    def closing(self) -> np.ndarray:
-        return self.rotation[:, 1]
-
-    def to_json(self) -> dict:
-        return {
-            "rotation": np.asarray(self.rotation, float).round(6).tolist(),
-            "translation": np.asarray(self.translation, float).round(6).tolist(),
-            "width": round(float(self.width), 6),
-            "score": round(float(self.score), 6),
-            "source": self.source,
-            "convention": "gripper frame: x approach, y closing; translation = fingertip midpoint (metres)",
-        }
-
-
-def to_panda_rotation(rotation: np.ndarray) -> np.ndarray:
-    """Our gripper rotation -> the Franka hand's (z approach, y closing)."""
-    r = np.asarray(rotation, float)
-    return np.stack([-r[:, 2], r[:, 1], r[:, 0]], axis=1)
-
-
-def orthonormalize(r: np.ndarray) -> np.ndarray:
-    u, _, vt = np.linalg.svd(r)
-    out = u @ vt
-    if np.linalg.det(out) < 0:
-        u[:, -1] *= -1
-        out = u @ vt
-    return out
-
-
-def from_graspnet(array, where: str = "candidates", gripper: GripperConfig = GripperConfig()) -> list[Grasp]:
-    """AnyGrasp / graspnetAPI ``GraspGroup.grasp_group_array`` (N x 17) -> grasps."""
-    a = np.asarray(array)
-    if a.dtype == object or not np.issubdtype(a.dtype, np.number):
-        raise InputError(f"{where}: candidate array must be numeric, got dtype {a.dtype}")
-    if a.ndim != 2 or a.shape[1] != GRASPNET_COLUMNS:
-        raise InputError(
-            f"{where}: candidate array must be N x {GRASPNET_COLUMNS} (score, width, height, depth, "
-            f"rotation 9, translation 3, object id), got shape {a.shape}"
-        )
-    a = a.astype(np.float64)
-    if not np.isfinite(a).all():
-        raise InputError(f"{where}: candidate array holds NaN or infinite values")
-    grasps = []
-    for i, row in enumerate(a):
-        r = row[4:13].reshape(3, 3)
-        if not np.allclose(r @ r.T, np.eye(3), atol=1e-2) or np.linalg.det(r) < 0:
-            raise InputError(f"{where}: row {i} rotation is not a proper rotation matrix")
-        r = orthonormalize(r)
-        t = row[13:16] + row[3] * r[:, 0]
-        grasps.append(
-            Grasp(r, t, float(row[1]), float(row[0]), source="graspnet", info={"row": i, "object_id": int(row[16]), "depth": float(row[3])})
-        )
-    return grasps
-
-
-def to_graspnet(grasps: list[Grasp], height: float = 0.02, depth: float = 0.02) -> np.ndarray:
-    """Grasps -> a GraspGroup array (N x 17), the inverse of :func:`from_graspnet`."""
-    out = np.zeros((len(grasps), GRASPNET_COLUMNS))
-    for i, g in enumerate(grasps):
-        r = np.asarray(g.rotation, float)
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = g.score, g.width, height, depth
-        out[i, 4:13] = r.reshape(-1)
-        out[i, 13:16] = np.asarray(g.translation, float) - depth * r[:, 0]
-        out[i, 16] = -1
-    return out
-
-
-# --------------------------------------------------------------------------- geometry helpers
-
-
-def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One point (the mean) per occupied voxel; deterministic order."""
-    if voxel <= 0 or len(points) == 0:
-        return points
-    keys = np.floor(points / voxel).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
-    inv = inv.reshape(-1)
-    out = np.zeros((len(counts), 3))
-    np.add.at(out, inv, points)
-    return out / counts[:, None]
-
-
-def pca_frames(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-point PCA over the k nearest neighbours: (normal = least-variance axis, long axis)."""
-    from scipy.spatial import cKDTree
-
-    k = int(min(max(k, 3), len(points)))
-    _, idx = cKDTree(points).query(points, k=k)
-    nb = points[idx.reshape(len(points), k)]
-    nb = nb - nb.mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", nb, nb) / k
-    _, vecs = np.linalg.eigh(cov)
-    return vecs[:, :, 0], vecs[:, :, 2]
-
-
-def _unit(v: np.ndarray, eps: float = 1e-9) -> np.ndarray:
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return v / np.maximum(n, eps)
-
-
-def frames_from_axes(closing: np.ndarray, up: np.ndarray, angles: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """Rotations [C*A, 3, 3] whose y is ``closing`` and whose approach is the most top-down
-    direction perpendicular to it (``-up`` projected), turned about the closing axis by ``angles``."""
-    down = -up
-    b0 = down[None] - (closing @ down)[:, None] * closing
-    weak = np.linalg.norm(b0, axis=1) < 1e-3  # closing axis vertical: approach sideways
-    if weak.any():
-        fb = fallback[None] - (closing[weak] @ fallback)[:, None] * closing[weak]
-        b0[weak] = fb
-    b0 = _unit(b0)
-    b1 = np.cross(closing, b0)
-    rots = []
-    for ang in angles:
-        x = np.cos(ang) * b0 + np.sin(ang) * b1
-        z = np.cross(x, closing)
-        rots.append(np.stack([x, closing, z], axis=2))
-    return np.stack(rots, axis=1).reshape(-1, 3, 3)
-
-
-def bar_rotations(
-    axis: np.ndarray, up: np.ndarray, yaws_deg, tilts_deg, max_slope_deg: float = 30.0, slanted: bool = False
-) -> np.ndarray:
-    """Grasp frames [K, 3, 3] across a roughly horizontal bar with long axis ``axis``: the
-    approach is horizontal and perpendicular to the bar (from both sides), tilted downwards
-    about the bar by each tilt, the closing axis the vertical tilted with it (fingers above
-    and below the bar); then the approach is turned towards the bar's direction by each yaw,
-    about the closing axis, so the fingers still close straight across the bar (a yaw about
-    the vertical would slant a tilted closing line along the bar, and the pads would meet
-    it obliquely and slide along it). ``slanted``: also the frames yawed about the vertical
-    (yawed and tilted, their closing line slants along the bar; under a low handle their palm
-    sits differently and sometimes clears the table where the straight ones do not). Empty if
-    the bar is steeper than ``max_slope_deg``."""
-    up = _unit(np.asarray(up, float))
-    a = np.asarray(axis, float)
-    a_h = a - (a @ up) * up
-    if np.linalg.norm(a_h) < np.cos(np.deg2rad(max_slope_deg)) * max(np.linalg.norm(a), 1e-9):
-        return np.zeros((0, 3, 3))
-    across = _unit(np.cross(up, _unit(a_h)))
-    out = []
-    for side in (1.0, -1.0):
-        h0 = side * across
-        along = np.cross(up, h0)  # the bar's direction, horizontal
-        for yaw in np.deg2rad(np.asarray(yaws_deg, float)):
-            for tilt in np.deg2rad(np.asarray(tilts_deg, float)):
-                h = np.cos(tilt) * h0 - np.sin(tilt) * up
-                y = np.sin(tilt) * h0 + np.cos(tilt) * up
-                x = np.cos(yaw) * h + np.sin(yaw) * along
-                out.append(np.stack([x, y, np.cross(x, y)], axis=1))
-                if slanted and abs(np.sin(yaw) * np.sin(tilt)) > 1e-9:
-                    hv = np.cos(yaw) * h0 + np.sin(yaw) * along
-                    x = np.cos(tilt) * hv - np.sin(tilt) * up
-                    y = np.sin(tilt) * hv + np.cos(tilt) * up
-                    out.append(np.stack([x, y, np.cross(x, y)], axis=1))
-    return np.array(out)
-
-
-def to_gripper_frames(points: np.ndarray, centres: np.ndarray, rots: np.ndarray) -> np.ndarray:
-    """World points into each gripper frame: [C, N, 3] (q = R^T (p - c), as row vectors p R)."""
-    return np.matmul(points[None] - centres[:, None], rots)
-
-
-def gripper_corners(grasp_rot: np.ndarray, centre: np.ndarray, opening: float, g: GripperConfig) -> np.ndarray:
-    """World corners [C, 24, 3] of the two open fingers and the palm, for table checks."""
-    rot = np.atleast_3d(grasp_rot).reshape(-1, 3, 3)
-    centre = np.atleast_2d(centre)
-    opening = np.broadcast_to(np.asarray(opening, float), (len(rot),))
-    xs = np.array([g.tip_offset, g.tip_offset - g.finger_depth])
-    zs = np.array([-g.finger_width / 2, g.finger_width / 2])
-    corners = []
-    for i in range(len(rot)):
-        half = opening[i] / 2
-        ys = np.array([half, half + g.finger_thickness, -half, -half - g.finger_thickness])
-        c = [(x, y, z) for x in xs for y in ys for z in zs]
-        px = np.array([-g.palm_offset, -g.palm_offset - g.palm_depth])
-        py = np.array([-g.palm_width / 2, g.palm_width / 2])
-        pz = np.array([-g.palm_height / 2, g.palm_height / 2])
-        c += [(x, y, z) for x in px for y in py for z in pz]
-        corners.append(np.array(c))
-    local = np.stack(corners)  # [C, 24, 3]
-    return np.einsum("cnj,ckj->cnk", local, rot) + centre[:, None]
-
-
-def table_clearance(rot: np.ndarray, centre: np.ndarray, opening, g: GripperConfig, table_z: float) -> np.ndarray:
-    """Lowest gripper corner height above the table, per grasp."""
-    return gripper_corners(rot, centre, opening, g)[:, :, 2].min(axis=1) - table_z
-
-
-def usable_width(g: GripperConfig) -> float:
-    """The widest part the hand closes on: its opening less the smallest pre-shape clearance."""
-    return g.max_width - 2 * g.min_open_clearance
-
-
-def open_half_width(widths, g: GripperConfig) -> np.ndarray:
-    """Half the pre-shape opening for parts ``widths`` wide: ``open_clearance`` wider per
-    side, capped at the hand's opening."""
-    return np.minimum(np.asarray(widths, float) / 2 + g.open_clearance, g.max_width / 2)
-
-
-def collision_counts(
-    scene_points: np.ndarray, rots: np.ndarray, centres: np.ndarray, widths: np.ndarray, g: GripperConfig, chunk: int = 256
-) -> np.ndarray:
-    """Observed points inside the open fingers' and the palm's volumes, per grasp."""
-    out = np.zeros(len(rots), int)
-    if len(scene_points) == 0:
-        return out
-    for s in range(0, len(rots), chunk):
-        q = to_gripper_frames(scene_points, centres[s : s + chunk], rots[s : s + chunk])
-        x, y, z = q[..., 0], q[..., 1], q[..., 2]
-        w2 = widths[s : s + chunk] / 2
-        half = open_half_width(widths[s : s + chunk], g)[:, None]
-        # the whole finger, pad and the stretch back to the palm (a wall there would cut it)
-        in_x = (x <= g.tip_offset) & (x >= -g.palm_offset)
-        in_z = np.abs(z) <= g.finger_width / 2
-        # the fingers' sweep: from the object's edge out to the open finger's outer face
-        in_y = (np.abs(y) > w2[:, None] + g.collision_tolerance) & (np.abs(y) <= half + g.finger_thickness)
-        fingers = in_x & in_z & in_y
-        palm = (
-            (x <= -g.palm_offset)
-            & (x >= -g.palm_offset - g.palm_depth)
-            & (np.abs(y) <= g.palm_width / 2)
-            & (np.abs(z) <= g.palm_height / 2)
-        )
-        out[s : s + chunk] = (fingers | palm).sum(axis=1)
-    return out
-
-
 # --------------------------------------------------------------------------- the sampler
 
 
@@ -407,7 +147,7 @@ def sample_antipodal(
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(cfg.seed)
-    up = _unit(np.asarray(up, float))
+    up = unit(np.asarray(up, float))
     pts = voxel_downsample(np.asarray(object_points, float), cfg.voxel_size)
     if len(pts) < max(cfg.min_region_points, 3):
         return []
@@ -447,7 +187,7 @@ def sample_antipodal(
             if len(good):
                 pick = rng.choice(len(good), min(cfg.pairs_per_seed, len(good)), replace=False)
                 for j in good[pick]:
-                    axes.append(_unit(pts[j] - pts[s]))
+                    axes.append(unit(pts[j] - pts[s]))
                     centres.append((pts[j] + pts[s]) / 2)
                     kinds.append(0)
                     owners.append(s)
@@ -457,7 +197,7 @@ def sample_antipodal(
             across = np.cross(up, normals[s])
         if np.linalg.norm(across) < 1e-3:
             across = np.cross(up, np.array([1.0, 0.0, 0.0]))
-        across = _unit(across)
+        across = unit(across)
         other = np.cross(up, across)
         for i in range(cfg.enclosure_axes):
             t = np.pi * i / cfg.enclosure_axes
@@ -474,7 +214,7 @@ def sample_antipodal(
     angles = np.deg2rad(np.array(cfg.approach_angles_deg))
     # sideways fallback approach: away from the robot base (world origin), horizontal
     away = centres.mean(0) - (centres.mean(0) @ up) * up
-    away = _unit(away) if np.linalg.norm(away) > 1e-6 else np.cross(up, np.array([0.0, 1.0, 0.0]))
+    away = unit(away) if np.linalg.norm(away) > 1e-6 else np.cross(up, np.array([0.0, 1.0, 0.0]))
     rots = frames_from_axes(axes, up, angles, away)
     na = len(angles)
     centres = np.repeat(centres, na, axis=0)
@@ -488,7 +228,7 @@ def sample_antipodal(
     world_v = np.zeros((0, 3, 3))
     if cfg.vertical_yaws > 0:
         side = np.cross(up, np.array([1.0, 0.0, 0.0]))
-        side = _unit(side if np.linalg.norm(side) > 1e-3 else np.cross(up, np.array([0.0, 1.0, 0.0])))
+        side = unit(side if np.linalg.norm(side) > 1e-3 else np.cross(up, np.array([0.0, 1.0, 0.0])))
         other = np.cross(side, up)
         vr = []
         for k in range(cfg.vertical_yaws):
@@ -624,7 +364,7 @@ def _evaluate(
         xs_end = np.take_along_axis(x, order, axis=1)
         shallow = np.ones(len(rots), bool)
         for end_i, n_end in ((lo_i, n_lo), (hi_i, n_hi)):
-            ray = _unit(pts[order[rr, end_i]] - np.asarray(viewpoint, float))
+            ray = unit(pts[order[rr, end_i]] - np.asarray(viewpoint, float))
             judged &= np.abs((n_end * ray).sum(1)) <= cfg.antipodal_head_on
             shallow &= g.tip_offset - xs_end[rr, end_i] < cfg.antipodal_min_reach
         keep &= ~(judged & shallow) | (quality >= cfg.min_antipodal)

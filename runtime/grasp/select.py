@@ -32,14 +32,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from runtime.grasp.candidates import (
-    Grasp,
-    GripperConfig,
-    collision_counts,
-    table_clearance,
-    to_gripper_frames,
-    to_panda_rotation,
-)
+from runtime.grasp.gripper_geometry import collision_counts, table_clearance, to_gripper_frames
+from runtime.grasp.model import Grasp, GripperConfig, to_panda_rotation
 
 
 @dataclass(frozen=True)

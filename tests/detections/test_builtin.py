@@ -133,7 +133,8 @@ def _disc_masks(centres, w=120, h=90, r=10):
 
 
 def _hands_of(masks):
-    from abc_memory.detections.builtin import _box_of, _Hand
+    from abc_memory.detections.builtin_frame import HandRegion as _Hand
+    from abc_memory.detections.builtin_frame import box_of as _box_of
 
     return [[_Hand(mask=m, box=_box_of(m), area=int(m.sum()), fill=0.8)] if m.any() else [] for m in masks]
 

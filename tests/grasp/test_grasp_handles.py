@@ -6,17 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.grasp.candidates import (
-    Grasp,
-    GripperConfig,
-    SamplerConfig,
+from runtime.grasp.candidates import SamplerConfig, sample_antipodal
+from runtime.grasp.gripper_geometry import (
     bar_rotations,
     collision_counts,
     open_half_width,
-    sample_antipodal,
     usable_width,
     voxel_downsample,
 )
+from runtime.grasp.model import Grasp, GripperConfig
 from runtime.grasp.part import PartConfig, local_part_mask
 from runtime.grasp.pull import PullConfig, support_normal
 from runtime.grasp.select import SelectConfig, part_fractions, select_grasp

@@ -1,0 +1,177 @@
+"""Every parameter of the built-in detector (:mod:`abc_memory.detections.builtin` says what each stage does)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class BuiltinDetectorConfig:
+    #: frames are processed at this width (aspect kept); boxes are scaled back to full size
+    work_width: int = 320
+    # --- skin (YCrCb after Chai & Ngan 1999, HSV rule after Saxen & Al-Hamadi 2014's survey)
+    skin_cr: tuple[int, int] = (133, 173)
+    skin_cb: tuple[int, int] = (77, 127)
+    skin_min_luma: int = 40
+    use_hsv_rule: bool = True
+    #: hue (degrees) of skin: [0, hue_max] or [hue_wrap_min, 360)
+    skin_hue_max: float = 50.0
+    skin_hue_wrap_min: float = 335.0
+    skin_sat: tuple[float, float] = (0.08, 0.85)
+    skin_open_px: int = 3
+    skin_close_px: int = 5
+    hand_group_px: int = 9
+    min_hand_area_frac: float = 0.003
+    max_hands: int = 2
+    # --- objects (texture saliency)
+    texture_window: int = 7
+    #: mean gradient magnitude (Sobel, intensities in [0, 1]) below which a neighbourhood is smooth
+    smooth_threshold: float = 0.12
+    object_close_px: int = 5
+    min_object_area_frac: float = 0.002
+    max_object_area_frac: float = 0.6
+    max_objects: int = 4
+    # --- sleeves: smooth regions touching the bottom border (or a side border below this height fraction)
+    sleeve_side_border_from: float = 0.45
+    #: a region larger than this fraction of the frame is furniture, never a sleeve
+    sleeve_max_area_frac: float = 0.12
+    # --- contact
+    contact_dilate_px: int = 4
+    min_contact_pixels: int = 12
+    #: 'portable_object' / 'stationary_object' to force the contact type, None to infer it
+    contact_type: str | None = None
+    stationary_area_frac: float = 0.25
+    border_margin_px: int = 2
+    smoothing_window: int = 3
+    # --- clip level: the object the hand moves (camera motion compensated by table-plane homographies)
+    use_motion: bool = True
+    orb_features: int = 1500
+    ransac_px: float = 3.0
+    min_inliers: int = 25
+    #: background = median of the registered frames in [0, background_until * n)
+    background_until: float = 0.45
+    #: after the manipulation = median of the registered frames in [after_from * n, n)
+    after_from: float = 0.88
+    #: colour change (max over channels, 0-255) between background and after that counts as moved
+    change_threshold: int = 40
+    change_open_px: int = 3
+    min_moved_area_frac: float = 0.002
+    #: background pixels within this distance (px) of skin in a frame are not taken from that frame
+    #: (0: off; on the synthetic clips it removed hand ghosts but also real background, net worse)
+    background_hand_px: int = 0
+    #: erosion radius (px) that separates the arm from the object it holds before labelling
+    split_px: int = 2
+    #: skin within this distance (px) of the moved region at the end is the part of the hand holding it
+    hold_px: int = 6
+    #: a hand touches the moved object when this many of its skin pixels lie over the object's
+    #: footprint (the fingers occlude it), after dilating the hand by ``moved_contact_dilate_px``
+    moved_contact_pixels: int = 10
+    moved_contact_dilate_px: int = 6
+    #: the object has started to move from the first frame where the running median (over
+    #: ``motion_onset_frames``) of the fraction of its footprint that differs from the background
+    #: (not counting skin) exceeds ``motion_onset_frac``
+    motion_onset_frac: float = 0.1
+    motion_onset_frames: int = 5
+    #: contact starts at most this many frames before the object starts to move (grasp, then lift: the
+    #: hand passes over the object in the image before it touches it, so overlap alone fires early)
+    grasp_lead_frames: int = 6
+    #: with a moved object, per-frame sleeve/side analysis runs on every n-th frame and is voted
+    side_vote_stride: int = 5
+    # --- contact onset from the hand coming to rest (table-registered hand masks)
+    #: contact starts when the hand stops moving after its reach: the first frame after the reach where
+    #: the hand mask, registered onto the previous frame, changes by less than ``rest_change`` (XOR over
+    #: union); None: onset from the object's motion only (``grasp_lead_frames``)
+    use_hand_rest: bool = True
+    rest_change: float = 0.07
+    #: the change is measured from each frame to the one ``rest_span`` frames later (the hand stays
+    #: still from the onset on; a span over 1 also sees the slow end of the fingers' closing)
+    rest_span: int = 2
+    #: ... or less than this share of the reach's change, if that is more (fast clips: the hand's
+    #: motion per frame scales with the frame rate)
+    rest_frac: float = 0.15
+    #: the reach is the frame of largest hand-mask change (mean over ``reach_window`` frames) among
+    #: frames whose hands do not touch the frame border (a hand entering the view changes a lot too)
+    reach_window: int = 3
+    #: a reach weaker than this (XOR over union) is no reach: fall back to the object's motion onset
+    min_reach_change: float = 0.2
+    #: other local maxima of the change reaching this share of the largest are reaches too; they are
+    #: tried, strongest first (at most ``max_reaches``), until one ends next to an object that was moved
+    reach_rel: float = 0.7
+    max_reaches: int = 3
+    # --- the object at rest (with a rest onset): seen in a reference frame before the hand reaches it
+    #: the reference frame is the latest one before the onset whose hand lies farther than this (px,
+    #: work resolution) from the hand at the onset
+    reference_clear_px: int = 15
+    #: the object's footprint is what differs (``change_threshold``) between the reference frame and the
+    #: median of the clip's last ``end_frames`` frames (the object has been moved), within
+    #: ``search_px`` of the hand at the onset
+    end_frames: int = 5
+    search_px: int = 40
+    #: ... taken at least this many frames after the onset (the object needs time to be moved)
+    end_gap_frames: int = 5
+    #: end frames are brought to the reference frame's exposure (per-channel median gain over the table)
+    match_exposure: bool = True
+    #: both images are blurred (Gaussian, this size in px) before the change test: registration is
+    #: good to a pixel or two, the table's fine print is not
+    change_blur_px: int = 3
+    #: the colour test runs over the convex hull of the change and the hand at the onset (a uniform
+    #: object changes along its edges only); False: over those pixels grown by ``object_grow_px``
+    use_hull: bool = True
+    #: the object's colours are those of the changed pixels seen both in the reference frame and at the
+    #: end (False: those of the whole hull)
+    model_from_change: bool = True
+    #: ... plus, under the hand at the onset, pixels of colours rare in the ring that the end frames do
+    #: not show unchanged (the held part, hidden under the hand at the end)
+    held_part_colours: bool = True
+    #: the object's colours are grown from the hull over connected pixels within this distance (px; 0: off)
+    grow_px: int = 40
+    #: holes in the object mask are filled
+    fill_holes: bool = True
+    #: smallest object (share of the frame; a spatula's handle is thin)
+    min_held_area_frac: float = 0.0005
+    #: the mask is eroded by this many px (work resolution) at the end, as its rim is colour blends
+    #: (0: off; 1 made no difference on the synthetic clips)
+    edge_erode_px: int = 0
+    #: changed regions that reach the frame border (the arm at the end) are left out, unless nothing
+    #: else changed near the hand
+    drop_arm: bool = True
+    #: changed pieces within this distance (px) of the arm, or of the reference frame's hand (+5), are
+    #: the arm too
+    arm_grow_px: int = 6
+    #: ... except within this distance (px) of the hand at the onset, where arm and object touch
+    arm_keep_px: int = 10
+    #: the object is what (after the colour test) touches pixels within ``touch_px`` of the hand at the
+    #: onset that are next to the change or on the held part
+    touch_px: int = 12
+    #: colour test: the hull grown by ``object_grow_px``; colours (``colour_bins`` per channel) that are
+    #: ``colour_ratio`` times denser in the object's pixels than in a ring ``ring_px`` wide around the
+    #: hull (the table next to the object) are the object's
+    object_grow_px: int = 3
+    ring_px: int = 12
+    #: the ring holds unchanged pixels only (the table, not the moved object's far side)
+    ring_unchanged: bool = True
+    colour_bins: int = 8
+    colour_ratio: float = 1.5
+    #: the hand's side is where it is (left / right half of the view) in the frames before its reach,
+    #: when there are at least this many with one hand
+    min_side_frames: int = 3
+    #: after the onset, a hand stays in contact while its box overlaps the object box grown by this share
+    contact_box_grow: float = 0.2
+    # --- long recordings (builtin_stream): the clip path runs on bounded spans of hand activity
+    #: a source of at most this many frames is one span (a clip is detected as ``detect`` does); a
+    #: longer hand episode is cut into spans of this many frames
+    span_max_frames: int = 300
+    #: consecutive spans of one long episode overlap by this many frames (a grasp near a cut is whole in one)
+    span_overlap_frames: int = 90
+    #: frames before the first hand of an episode that its span starts with (the object before the reach)
+    span_pad_before: int = 30
+    #: frames after the last hand of an episode that its span keeps
+    span_pad_after: int = 15
+    #: an episode goes on through at most this many frames without a hand
+    span_max_gap: int = 10
+    #: a scene cut ends an episode: consecutive 32x18 grey thumbnails differing by more than this mean
+    #: absolute grey level (0-255); head motion within a take stays well below (measured on the
+    #: synthetic recordings, see builtin_stream)
+    cut_threshold: float = 25.0
+    #: an event within this many frames of an event of the same hand from an overlapping span is the same
+    span_dedupe_frames: int = 15
