@@ -10,4 +10,4 @@ register_stage("correspondence", "runtime.correspondence.default:DefaultConfig",
 register_stage("dift", "runtime.correspondence.dift:DiftConfig", method=True)
 register_stage("eval", "runtime.eval.evaluate:EvalConfig")
 register_stage("grasp", "runtime.grasp.pipeline:PipelineConfig")
-register_stage("serve", "runtime.api.app:ApiConfig")
+register_stage("serve", "runtime.api.config:ApiConfig")

@@ -1,0 +1,59 @@
+"""The request-size limit, enforced as the body arrives (an ASGI middleware)."""
+
+from __future__ import annotations
+
+import json
+
+
+class _TooLarge(Exception):
+    pass
+
+
+class BodyLimit:
+    """Reject bodies over ``max_bytes`` with 413, from Content-Length or while streaming."""
+
+    def __init__(self, app, max_bytes: int):
+        self.app, self.max_bytes = app, max_bytes
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] != "http":
+            return await self.app(scope, receive, send)
+        for k, v in scope.get("headers", []):
+            if k == b"content-length":
+                try:
+                    n = int(v)
+                except ValueError:
+                    n = 0
+                if n > self.max_bytes:
+                    return await _send_json(send, 413, "request_too_large",
+                                            f"request body of {n} bytes exceeds the limit of {self.max_bytes}")
+        seen = 0
+        started = False
+
+        async def recv():
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.max_bytes:
+                    raise _TooLarge
+            return msg
+
+        async def snd(msg):
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+            await send(msg)
+
+        try:
+            await self.app(scope, recv, snd)
+        except _TooLarge:
+            if not started:
+                await _send_json(send, 413, "request_too_large", f"request body exceeds the limit of {self.max_bytes} bytes")
+
+
+async def _send_json(send, status, code, message):
+    body = json.dumps({"error": {"code": code, "message": message}}).encode()
+    await send({"type": "http.response.start", "status": status,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+    await send({"type": "http.response.body", "body": body})
