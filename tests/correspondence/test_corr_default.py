@@ -5,14 +5,10 @@ import pytest
 
 from abc_memory.errors import InputError, UserError
 from runtime.correspondence import CorrespondenceResult, get_backend
-from runtime.correspondence.default import (
-    DaisyConfig,
-    DefaultConfig,
-    _daisy_layers,
-    _daisy_sparse,
-    _variant_layers,
-    estimate_foreground,
-)
+from runtime.correspondence.daisy import daisy_layers as _daisy_layers
+from runtime.correspondence.daisy import daisy_sparse as _daisy_sparse
+from runtime.correspondence.daisy import variant_layers as _variant_layers
+from runtime.correspondence.default import DaisyConfig, DefaultConfig, estimate_foreground
 from runtime.correspondence.synthetic import apply_affine, points_near, render_object, warp_pair
 from runtime.correspondence.variants import VARIANT_NAMES, transform_image, transform_points
 
