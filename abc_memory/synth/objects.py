@@ -240,10 +240,10 @@ class ObjectSpec:
             "contact_type": self.contact_type,
             "fixed": bool(self.fixed),
             "upright": bool(self.upright),
-            "grasp": _round_tree(self.grasp),
-            "joint": _round_tree(self.joint),
+            "grasp": round_tree(self.grasp),
+            "joint": round_tree(self.joint),
             "parts": [p.to_json() for p in self.parts],
-            "extra": _round_tree(self.extra),
+            "extra": round_tree(self.extra),
         }
 
     @classmethod
@@ -320,13 +320,13 @@ class ObjectSpec:
         return (float(c[0]), float(c[1]), float(c[2]))
 
 
-def _round_tree(v):
+def round_tree(v):
     if isinstance(v, float):
         return _r(v, 6)
     if isinstance(v, dict):
-        return {k: _round_tree(x) for k, x in v.items()}
+        return {k: round_tree(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_round_tree(x) for x in v]
+        return [round_tree(x) for x in v]
     return v
 
 

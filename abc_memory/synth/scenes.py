@@ -214,7 +214,7 @@ def render_scene(category: str, seed: int, scene_dir: Path, scene_id: str, confi
     write_json(scene_dir / "scene.json", {
         "scene_id": scene_id, "category": category, "seed": int(seed), "table_height": 0.0,
         "table_extent": list(config.table_extent), "robot_base": [0.0, 0.0, 0.0], "robot_facing": [1.0, 0.0, 0.0],
-        "light": light, "config": O._round_tree(asdict(config))})
+        "light": light, "config": O.round_tree(asdict(config))})
     return scene_dir, rgb, am, box
 
 
