@@ -23,14 +23,14 @@ import numpy as np
 
 
 def baseline_fps(categories, seed, config) -> tuple[float, int]:
-    from abc_memory.synth.clips import _World, clip_seed, plan_clip
+    from abc_memory.synth.clips import ClipWorld, clip_seed, plan_clip
 
     frames, secs = 0, 0.0
     for cat in categories:
         s = clip_seed(seed, cat, 0)
         plan = plan_clip(cat, s, config)
         with tempfile.TemporaryDirectory() as tmp:
-            w = _World(plan, config, np.random.default_rng([s, 3]), Path(tmp))
+            w = ClipWorld(plan, config, np.random.default_rng([s, 3]), Path(tmp))
             try:
                 t0 = time.perf_counter()
                 for t in range(config.n_frames):

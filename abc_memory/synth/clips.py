@@ -58,7 +58,7 @@ from abc_memory.synth.realism import apply_realism, realism_state  # noqa: F401 
 # ------------------------------------------------------------------------------------------ render
 
 
-class _World:
+class ClipWorld:
     """One pybullet client holding a clip's static scene, the object, distractors and the hand."""
 
     def __init__(self, plan: ClipPlan, config: ClipConfig, rng: np.random.Generator, tmp: Path) -> None:
@@ -177,7 +177,7 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
     state = "portable_object" if plan.spec.contact_type == "portable" else "stationary_object"
     jpeg_params = [int(cv2.IMWRITE_JPEG_QUALITY), real["jpeg_quality"]]
     with tempfile.TemporaryDirectory(prefix="robo_abc_synth_") as tmp:
-        world = _World(plan, config, np.random.default_rng([seed, 3]), Path(tmp))
+        world = ClipWorld(plan, config, np.random.default_rng([seed, 3]), Path(tmp))
         try:
             for t in range(n):
                 world.pose(plan, t)
@@ -318,7 +318,7 @@ def render_idle(category: str, seed: int, n: int, config: ClipConfig = ClipConfi
             "jpeg_quality": clip_real["jpeg_quality"]}
     frames, boxes = [], []
     with tempfile.TemporaryDirectory(prefix="robo_abc_idle_") as tmp:
-        world = _World(plan, config, np.random.default_rng([seed, 3]), Path(tmp))
+        world = ClipWorld(plan, config, np.random.default_rng([seed, 3]), Path(tmp))
         try:
             for i in range(n):
                 world.pose(plan, 0, no_hand=True)
