@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from abc_memory.errors import InputError
-from abc_memory.sources.base import HASH_CHUNK, FrameSource, FrameSourceError
+from abc_memory.sources.base import FrameSource, FrameSourceError, sha256_file
 
 FRAME_NAME = re.compile(r"^frame_(\d+)\.(jpg|jpeg|png)$", re.IGNORECASE)
 
@@ -169,12 +169,7 @@ class FrameFolderSource(NumberedFramesSource):
             for name in sorted(self._handles):
                 p = self.path / name
                 h.update(name.encode() + b"\0")
-                try:
-                    with open(p, "rb") as f:
-                        while chunk := f.read(HASH_CHUNK):
-                            h.update(chunk)
-                except OSError as exc:
-                    raise InputError(f"cannot read {p}: {exc.strerror or exc}") from exc
+                sha256_file(p, h)
                 h.update(b"\0")
             self._hash = h.hexdigest()
         return self._hash

@@ -337,6 +337,14 @@ def test_one_config_file_gives_the_same_memory_from_build_and_flows_run(referenc
     assert main(["config", "show", "--store", str(by_build), "--hash", other[:6]]) == 0
     assert json.loads(capsys.readouterr().out)["config"]["clear_frame"]["window_after"] == 4
 
+    # a --set reaches the records themselves (clear_frame.window_after=8 leaves these clips' F_c where it
+    # was, the hand covers the object after F_j; the number of sampled points cannot stay)
+    three = tmp_path / "three"
+    assert main(["build", sources[0], "--labels", "auto", "--detector", DETECTOR, "--store", str(three),
+                 "--set", "postprocess.n_points=3", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert {len(r["contact_points"]) for r in _table(three)} == {3}
+
     # a wrong field is one line naming the valid ones, before anything is written
     before = _file_digests(by_build)
     assert main(["build", sources[0], "--labels", "auto", "--store", str(by_build),
