@@ -30,12 +30,13 @@ def scene_dir(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def store(tmp_path_factory, scene_dir):
-    """A store holding the scene's own knife crop with contact points on its handle."""
+def store(tmp_path_factory):
+    """A store holding one knife memory: the crop of another knife (another scene seed: its own instance,
+    light and pose) with contact points on its handle, as a built memory has them."""
     from abc_memory.encoders import get_encoder
-    from abc_memory.synth.scenes import load_scene
+    from abc_memory.synth.scenes import generate_scenes, load_scene
 
-    sc = load_scene(scene_dir)
+    sc = load_scene(generate_scenes(tmp_path_factory.mktemp("memory-scene"), ["knife"], 1, seed=11)[0])
     enc = get_encoder("default")
     root = tmp_path_factory.mktemp("store") / "s"
     st = MemoryStore.create(root, encoder_id=enc.id, embedding_dim=enc.dim)

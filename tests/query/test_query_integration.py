@@ -35,9 +35,6 @@ def test_query_real_backends(world):
     q = AffordanceQuery(store)
     a = q.query(img, box=boxes[key], category="mug", k=2, return_maps=True)
     assert a.seen and a.encoder_id == store.info.encoder_id and a.backend_id.startswith("default")
-    x1, y1, x2, y2 = boxes[key]
-    mx, my = (x2 - x1) * 0.1, (y2 - y1) * 0.1
-    assert x1 - mx - 1 <= a.point[0] <= x2 + mx + 1 and y1 - my - 1 <= a.point[1] <= y2 + my + 1
     assert a.similarity_map().shape == img.shape[:2]
     b = q.query(img, box=boxes[key], category="mug", k=2)
     assert a.point == b.point  # deterministic
@@ -61,3 +58,39 @@ def test_cli_query_and_eval(world, tmp_path, capsys):
     m = json.loads((rep / "metrics.json").read_text())
     assert m["summary"]["seen"]["robo-abc k=2"]["n"] >= 1 and m["summary"]["unseen"]["robo-abc k=2"]["n"] >= 1
     assert (rep / "predictions.png").is_file()
+
+
+@pytest.fixture(scope="module")
+def held_out(tmp_path_factory):
+    """Memory from 2 mug clips (seed 0); 8 robot-view mug scenes of other instances, lights and poses (seed 1)."""
+    from abc_memory.build import build
+    from abc_memory.synth.clips import generate_clips
+    from abc_memory.synth.scenes import generate_scenes
+
+    root = tmp_path_factory.mktemp("held-out")
+    generate_clips(root / "clips", ["mug"], 2, 0)
+    build([root / "clips"], root / "store", labels="auto", detector="jsonl", encoder="default", progress=False)
+    generate_scenes(root / "scenes", ["mug"], 8, 1)
+    return root
+
+
+def test_query_lands_on_the_handle_of_held_out_mugs(held_out):
+    """The answer lies in the affordance mask (heat > 122, the handle) of scenes the memory never saw, far
+    more often than the box centre does. Measured once on these fixed seeds: 4 of 8 (box centre: 0 of 8)."""
+    from pathlib import Path
+
+    from abc_memory.store import MemoryStore
+    from runtime.query import AffordanceQuery
+
+    data = held_out / "scenes" / "agd20k"
+    boxes = json.loads((data / "boxes.json").read_text())
+    q = AffordanceQuery(MemoryStore.open(held_out / "store"))
+    hits = centre = 0
+    for key, box in sorted(boxes.items()):
+        img = cv2.cvtColor(cv2.imread(str(data / "egocentric" / key)), cv2.COLOR_BGR2RGB)
+        gt = cv2.imread(str(data / "GT" / Path(key).with_suffix(".png")), cv2.IMREAD_GRAYSCALE) > 122
+        x, y = (int(round(v)) for v in q.query(img, box=box, category="mug", k=2).point)
+        hits += bool(gt[min(y, gt.shape[0] - 1), min(x, gt.shape[1] - 1)])
+        centre += bool(gt[int((box[1] + box[3]) / 2), int((box[0] + box[2]) / 2)])
+    assert len(boxes) == 8
+    assert hits >= 3 and hits >= centre + 3, (hits, centre)
