@@ -26,7 +26,7 @@ def make_backend(name: str, dift_path=None, args=None):
     from abc_memory.errors import UserError
     from runtime.correspondence import get_backend
 
-    config = _stage_config(args, "dift" if name == "dift" else "correspondence")
+    config = stage_config(args, "dift" if name == "dift" else "correspondence")
     if name == "dift":
         opts = {"model_path": dift_path} if dift_path else {}
         return get_backend("dift", config=config, **opts)
@@ -35,7 +35,7 @@ def make_backend(name: str, dift_path=None, args=None):
     return get_backend(name, config=config)
 
 
-def _stage_config(args, stage: str):
+def stage_config(args, stage: str):
     """The stage's config from ``--config`` / ``--set`` when the command takes them, else None (defaults)."""
     if args is None or stage not in getattr(args, "config_stages", ()):
         return None
@@ -50,7 +50,7 @@ def query_config(args, **shortcuts):
 
     from runtime.query import QueryConfig
 
-    cfg = _stage_config(args, "query") or QueryConfig()
+    cfg = stage_config(args, "query") or QueryConfig()
     given = {k: v for k, v in shortcuts.items() if v is not None}
     if not given:
         return cfg

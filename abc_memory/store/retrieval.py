@@ -7,7 +7,10 @@ sources) is evaluated by DuckDB over that Arrow table and its row set memoised,
 so the per-query cost is one matrix-vector product and a partial sort: the same
 work as numpy brute force on an in-memory array (see benchmarks/retrieval.py).
 The index notices new commits by the change of ``meta/info.json``, which every
-commit rewrites last.
+commit rewrites last. Part files are immutable, so a commit that only adds parts
+is read incrementally: the new parts' rows are appended to the matrix and the
+metadata, and nothing already loaded is read again. A part that vanished or
+changed (compaction) makes the next search reload everything.
 """
 
 from __future__ import annotations
@@ -53,6 +56,9 @@ class VectorIndex:
         self._filters: OrderedDict = OrderedDict()
         self._filter_cache_size = filter_cache_size
         self._id_to_ord: dict[str, int] | None = None
+        self._buf: np.ndarray | None = None  # the matrix's storage, with room to grow (appends are amortised)
+        self.loads = 0  # full reads of every part (the first open, or after a compaction)
+        self.appends = 0  # incremental reads of new parts only
 
     def invalidate(self) -> None:
         self._stat_key = None
@@ -71,7 +77,11 @@ class VectorIndex:
                 parts = self.store.part_files("memory")
                 pkey = tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in parts)
                 if pkey != self._parts_key:
-                    self._load(parts)
+                    old = set(self._parts_key or ())
+                    if self._parts_key is not None and self.meta is not None and old <= set(pkey):
+                        self._append([p for p, k in zip(parts, pkey) if k not in old])
+                    else:
+                        self._load(parts)
                     self._parts_key = pkey
                 break
             except (FileNotFoundError, duckdb.IOException):
@@ -79,31 +89,64 @@ class VectorIndex:
                     raise
         self._stat_key = key
 
-    def _load(self, parts) -> None:
+    def _read(self, parts) -> tuple[np.ndarray, pa.Table]:
+        """The embeddings and light columns of ``parts`` (checked first: a corrupt file is named)."""
         dim = self.store.info.embedding_dim
         for p in parts:
             self.store._footer(p)  # a corrupt file is named, not a DuckDB stack trace
+        t = self._con.sql(
+            f"SELECT * EXCLUDE (crop, embedding), embedding::FLOAT[{dim}] AS embedding, "
+            f"filename AS _file, file_row_number AS _row "
+            f"FROM read_parquet({sql_list(parts)}, filename = true, file_row_number = true)"
+        ).to_arrow_table()
+        emb = t.column("embedding").combine_chunks()
+        flat = emb.values.to_numpy(zero_copy_only=False)
+        mat = np.ascontiguousarray(flat.reshape(-1, dim), dtype=np.float32)
+        return mat, t.drop_columns(["embedding"])
+
+    def _load(self, parts) -> None:
+        dim = self.store.info.embedding_dim
         self._filters.clear()
         self._id_to_ord = None
         if self._con is not None:
             self._con.close()
         self._con = duckdb.connect()
+        self.loads += 1
+        self._buf = None
         if not parts:
             self.matrix = np.zeros((0, dim), dtype=np.float32)
             self.meta = pa.table({"id": pa.array([], pa.string()), "category": pa.array([], pa.string()),
                                   "source_uri": pa.array([], pa.string()), "_ord": pa.array([], pa.int64())})
         else:
-            t = self._con.sql(
-                f"SELECT * EXCLUDE (crop, embedding), embedding::FLOAT[{dim}] AS embedding, "
-                f"filename AS _file, file_row_number AS _row "
-                f"FROM read_parquet({sql_list(parts)}, filename = true, file_row_number = true)"
-            ).to_arrow_table()
-            emb = t.column("embedding").combine_chunks()
-            flat = emb.values.to_numpy(zero_copy_only=False)
-            self.matrix = np.ascontiguousarray(flat.reshape(-1, dim), dtype=np.float32)
-            t = t.drop_columns(["embedding"])
+            self.matrix, t = self._read(parts)
             t = t.combine_chunks()  # take() on one chunk is ~10x faster than on DuckDB's many batches
             self.meta = t.append_column("_ord", pa.array(np.arange(t.num_rows, dtype=np.int64)))
+        self._con.register("idx", self.meta)
+
+    def _append(self, parts) -> None:
+        """Add the rows of new, immutable parts; what is loaded is not read again."""
+        self.appends += 1
+        if not parts:
+            return
+        mat, t = self._read(parts)
+        n0, n1 = self.matrix.shape[0], self.matrix.shape[0] + mat.shape[0]
+        if self._buf is None or self._buf.shape[0] < n1:
+            buf = np.empty((max(n1, 2 * n0, 1024), mat.shape[1]), dtype=np.float32)
+            buf[:n0] = self.matrix
+            self._buf = buf
+        self._buf[n0:n1] = mat
+        self.matrix = self._buf[:n1]  # a contiguous view of the first rows
+        light = self.meta.drop_columns(["_ord"])
+        if light.num_rows == 0:  # the empty placeholder has fewer columns than a real part
+            t = t.combine_chunks()
+        else:
+            t = pa.concat_tables([light, t.cast(light.schema)])
+            if t.column(0).num_chunks > 16:  # take() is fastest on few chunks
+                t = t.combine_chunks()
+        self.meta = t.append_column("_ord", pa.array(np.arange(t.num_rows, dtype=np.int64)))
+        self._filters.clear()
+        self._id_to_ord = None
+        self._con.unregister("idx")
         self._con.register("idx", self.meta)
 
     def _rows(self, category: str | None, exclude: tuple) -> np.ndarray | None:

@@ -10,7 +10,12 @@ Endpoints (OpenAPI docs at ``/docs``):
   Depth is base64 of either a ``.npy`` file (float32/float64 metres, or uint16 millimetres)
   or a 16-bit PNG in millimetres (0 = no reading); the format is detected from the bytes.
   Candidates are an N x 17 list of lists or base64 ``.npy`` (graspnetAPI's layout).
-- ``GET /v1/health``, ``GET /v1/memory/stats``.
+- ``GET /v1/health`` (liveness, fast under load), ``GET /v1/ready`` (200 once the workers
+  have loaded the memory), ``GET /v1/memory/stats``.
+
+Queries run in a pool of workers (:mod:`runtime.api.workers`) behind a bounded queue:
+a full queue or a missed deadline is ``503`` with ``Retry-After``. With a token set
+(:mod:`runtime.api.auth`) every data route needs ``Authorization: Bearer <token>``.
 
 The store is opened read-only; retrieval re-checks the part files, so shards added
 while the server runs are seen. Every error is JSON ``{"error": {"code", "message"}}``
@@ -20,35 +25,65 @@ shape and no traceback. Request bodies over ``max_request_bytes`` get 413.
 
 from __future__ import annotations
 
+from contextlib import asynccontextmanager
+
 from fastapi import FastAPI
 
 from abc_memory import __version__
 from runtime.api.config import ApiConfig
 from runtime.api.errors import install_error_handlers
-from runtime.api.limits import BodyLimit
+from runtime.api.limits import BodyLimit, StampArrival
 from runtime.api.routes import router
 from runtime.api.service import GraspService
+from runtime.api.workers import QuerySpec
 
-__all__ = ["ApiConfig", "create_app", "open_app"]
+__all__ = ["ApiConfig", "QuerySpec", "create_app", "open_app"]
 
 
-def create_app(store=None, query=None, planner=None, config: ApiConfig = ApiConfig()) -> FastAPI:
-    """The FastAPI app over a read-only store (or a ready query/planner, e.g. in tests)."""
+def create_app(store=None, query=None, planner=None, config: ApiConfig = ApiConfig(),
+               spec: QuerySpec | None = None, token: bytes | None = None) -> FastAPI:
+    """The FastAPI app over a read-only store.
+
+    Queries run in ``config.workers`` workers that each open their own query from ``spec``
+    (by default the weight-free query over ``store``); a ready ``query``/``planner`` (tests,
+    fakes) runs on one worker thread instead. ``token``: the bearer token every data route
+    requires (see :mod:`runtime.api.auth`); None: no access control.
+    """
+    if spec is None and query is None and planner is None and store is not None:
+        spec = QuerySpec(str(store.root), check_ik=config.check_ik)
+    service = GraspService(store, query, planner, config, spec=spec)
+
+    @asynccontextmanager
+    async def lifespan(_app):
+        service.pool.start()
+        try:
+            yield
+        finally:
+            service.pool.close()
+
     app = FastAPI(
         title="Robo-ABC grasp query API",
         version=__version__,
         description="Affordance memory query and grasp selection (Robo-ABC). Errors are "
-        '`{"error": {"code", "message"}}`.',
+        '`{"error": {"code", "message"}}`; 503s carry `Retry-After`.',
+        lifespan=lifespan,
     )
-    app.state.service = GraspService(store, query, planner, config)
+    app.state.service = service
+    app.state.token = token
     install_error_handlers(app)
     app.add_middleware(BodyLimit, max_bytes=config.max_request_bytes)
+    if config.cors_origins:
+        from fastapi.middleware.cors import CORSMiddleware
+
+        app.add_middleware(CORSMiddleware, allow_origins=list(config.cors_origins), allow_methods=["GET", "POST"],
+                           allow_headers=["Authorization", "Content-Type"])
+    app.add_middleware(StampArrival)
     app.include_router(router)
     return app
 
 
-def open_app(store_root, config: ApiConfig = ApiConfig()) -> FastAPI:
+def open_app(store_root, config: ApiConfig = ApiConfig(), token: bytes | None = None) -> FastAPI:
     """The app over the store at ``store_root``, opened read-only."""
     from abc_memory.store import MemoryStore
 
-    return create_app(MemoryStore.open(store_root, readonly=True), config=config)
+    return create_app(MemoryStore.open(store_root, readonly=True), config=config, token=token)

@@ -1,4 +1,4 @@
-"""Limits of the HTTP API (the ``[serve]`` config table)."""
+"""Limits of the HTTP API and how it runs its queries (the ``[serve]`` config table)."""
 
 from __future__ import annotations
 
@@ -7,8 +7,30 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class ApiConfig:
+    """Request limits, the query workers, backpressure and CORS. Nothing here is the paper's."""
+
     max_request_bytes: int = 20 * 1024 * 1024
     max_image_side: int = 4096
     max_candidates: int = 20000
     max_k: int = 50
     check_ik: bool = True
+    # Queries in parallel; 0: one per CPU core. Each worker holds its own copy of the embeddings.
+    workers: int = 0
+    executor: str = "process"  # "process" or "thread" (see runtime/api/workers.py for why processes)
+    max_queue: int = 8  # requests waiting beyond the running ones; past that: 503 + Retry-After
+    deadline_s: float = 10.0  # a request not answered this long after it arrived gets 503 + Retry-After
+    deadline_margin_s: float = 0.05  # the answer leaves this much before the deadline, for the response itself
+    cors_origins: tuple[str, ...] = ()  # origins allowed by CORS; empty: CORS off
+
+    def __post_init__(self):
+        if self.executor not in ("process", "thread"):
+            raise ValueError(f"serve.executor must be 'process' or 'thread', got {self.executor!r}")
+        if self.workers < 0 or self.max_queue < 0:
+            raise ValueError("serve.workers and serve.max_queue must be >= 0")
+        if not self.deadline_s > 0:
+            raise ValueError(f"serve.deadline_s must be > 0, got {self.deadline_s}")
+
+    def n_workers(self) -> int:
+        import os
+
+        return self.workers or max(1, os.cpu_count() or 1)

@@ -15,13 +15,20 @@ log = logging.getLogger("robo_abc.api")
 
 
 class ApiError(Exception):
-    def __init__(self, status: int, code: str, message: str):
+    """An error the client is told about: status, a stable code, a message, optional headers
+    (``Retry-After`` on 503, ``WWW-Authenticate`` on 401)."""
+
+    def __init__(self, status: int, code: str, message: str, headers: dict[str, str] | None = None):
         super().__init__(message)
         self.status, self.code, self.message = status, code, message
+        self.headers = dict(headers or {})
+
+    def __reduce__(self):  # raised in worker processes and re-raised here
+        return (ApiError, (self.status, self.code, self.message, self.headers))
 
 
-def error_response(status: int, code: str, message: str) -> JSONResponse:
-    return JSONResponse({"error": {"code": code, "message": message}}, status_code=status)
+def error_response(status: int, code: str, message: str, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"error": {"code": code, "message": message}}, status_code=status, headers=headers)
 
 
 def user_errors(fn, *a, **kw):
@@ -41,7 +48,7 @@ def install_error_handlers(app: FastAPI) -> None:
 
     @app.exception_handler(ApiError)
     async def _api_error(_req: Request, exc: ApiError):
-        return error_response(exc.status, exc.code, exc.message)
+        return error_response(exc.status, exc.code, exc.message, exc.headers)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_req: Request, exc: RequestValidationError):

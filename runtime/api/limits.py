@@ -1,8 +1,27 @@
-"""The request-size limit, enforced as the body arrives (an ASGI middleware)."""
+"""ASGI middlewares: the request-size limit, enforced as the body arrives, and the arrival time
+(the start of a request's deadline)."""
 
 from __future__ import annotations
 
 import json
+import time
+
+
+def arrival(request) -> float:
+    """When the request arrived (``perf_counter``), as stamped by :class:`StampArrival`."""
+    return request.scope.get("state", {}).get("t_arrival", time.perf_counter())
+
+
+class StampArrival:
+    """Stamp each request with its arrival time, before its body is read: deadlines start here."""
+
+    def __init__(self, app):
+        self.app = app
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http":
+            scope.setdefault("state", {})["t_arrival"] = time.perf_counter()
+        return await self.app(scope, receive, send)
 
 
 class _TooLarge(Exception):

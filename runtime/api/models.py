@@ -20,6 +20,7 @@ class AffordanceRequest(BaseModel):
     mask: str | None = Field(None, description="base64 PNG, nonzero = object")
     category: str | None = None
     k: int | None = Field(None, ge=1)
+    return_map: bool = Field(False, description="also return the similarity heat map (similarity_map_png)")
 
 
 class GraspRequest(BaseModel):

@@ -19,6 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from starlette.concurrency import run_in_threadpool
 
 from abc_memory import __version__
+from runtime.api.auth import require_token
 from runtime.api.decoding import (
     b64_bytes,
     check_box,
@@ -28,8 +29,10 @@ from runtime.api.decoding import (
     decode_mask,
 )
 from runtime.api.errors import ApiError, user_errors
+from runtime.api.limits import arrival
 from runtime.api.models import AffordanceRequest, GraspRequest
 from runtime.api.service import GraspService
+from runtime.api.workers import GraspJob
 
 router = APIRouter()
 
@@ -46,9 +49,10 @@ class AffordanceInput:
     mask_b64: str | None
     category: str | None
     k: int | None
+    return_map: bool = False
 
 
-FORM_FIELDS = {"image", "box", "mask", "category", "k"}
+FORM_FIELDS = {"image", "box", "mask", "category", "k", "return_map"}
 
 
 async def affordance_input(request: Request) -> AffordanceInput:
@@ -80,55 +84,77 @@ async def affordance_input(request: Request) -> AffordanceInput:
                 raise ApiError(422, "bad_k", "k: must be an integer") from None
             if k < 1:
                 raise ApiError(422, "bad_k", "k: must be >= 1")
-        return AffordanceInput(raw, box, mask_b64, form.get("category") or None, k)
+        return_map = str(form.get("return_map") or "").strip().lower() in ("1", "true", "yes")
+        return AffordanceInput(raw, box, mask_b64, form.get("category") or None, k, return_map)
     from pydantic import ValidationError
 
     try:
         body = AffordanceRequest.model_validate_json(await request.body())
     except ValidationError as exc:
         raise RequestValidationError(exc.errors()) from None
-    return AffordanceInput(b64_bytes(body.image, "image"), body.box, body.mask, body.category, body.k)
+    return AffordanceInput(b64_bytes(body.image, "image"), body.box, body.mask, body.category, body.k,
+                           body.return_map)
 
 
 @router.get("/v1/health")
 def health(svc: GraspService = Depends(service)) -> dict:
-    out: dict[str, Any] = {"status": "ok", "version": __version__}
+    """Liveness: answers at once, also under load (queries run in the workers, not here)."""
+    out: dict[str, Any] = {"status": "ok", "version": __version__, "ready": svc.pool.ready}
     if svc.store is not None:
-        out["memories"] = svc.store.count()
+        out["memories"] = svc.count()
         out["encoder_id"] = svc.store.info.encoder_id
     return out
 
 
-@router.get("/v1/memory/stats")
+@router.get("/v1/ready")
+def ready(svc: GraspService = Depends(service)):
+    """Readiness: 200 once every query worker has loaded the memory, else 503 with the reason."""
+    from fastapi.responses import JSONResponse
+
+    body = {"ready": svc.pool.ready, "error": svc.pool.error, **svc.pool.status()}
+    if svc.pool.ready:
+        body["memories"] = sum(w.get("memories", 0) for w in svc.pool.workers_seen[:1])
+        return body
+    return JSONResponse(body, status_code=503, headers={"Retry-After": "1"})
+
+
+@router.get("/v1/memory/stats", dependencies=[Depends(require_token)])
 def stats(svc: GraspService = Depends(service)) -> dict:
     return json.loads(json.dumps(user_errors(svc.stats), default=str))
 
 
-def _affordance(svc: GraspService, rgb, box, mask_b64, category, k):
+def _affordance_args(svc: GraspService, inp: AffordanceInput):
+    rgb = decode_image(inp.image, "image", svc.config)
     h, w = rgb.shape[:2]
-    box = check_box(box, w, h)
-    mask = decode_mask(mask_b64, w, h, svc.config)
+    box = check_box(inp.box, w, h)
+    mask = decode_mask(inp.mask_b64, w, h, svc.config)
     if box is None and mask is None:
         raise ApiError(422, "missing_box", "give the object's box or mask")
-    return user_errors(svc.affordance, rgb, box, mask, category, k)
+    return rgb, box, mask
 
 
-@router.post("/v1/affordance")
-async def affordance(inp: AffordanceInput = Depends(affordance_input), svc: GraspService = Depends(service)):
-    """Where to hold the object in the image: the contact point and the memories behind it."""
-    rgb = decode_image(inp.image, "image", svc.config)
-    t0 = time.perf_counter()
-    ans = await run_in_threadpool(_affordance, svc, rgb, inp.box, inp.mask_b64, inp.category, inp.k)
-    out = ans.to_json()
+@router.post("/v1/affordance", dependencies=[Depends(require_token)])
+async def affordance(request: Request, inp: AffordanceInput = Depends(affordance_input),
+                     svc: GraspService = Depends(service)):
+    """Where to hold the object in the image: the contact point and the memories behind it.
+
+    With ``return_map`` the answer also carries ``similarity_map_png``: the chosen memory's
+    similarity over the target crop, a base64 PNG heat map of ``crop_box``'s size."""
+    t0 = arrival(request)
+    svc.check_k(inp.k)
+    svc.pool.admit()
+    try:
+        rgb, box, mask = await run_in_threadpool(_affordance_args, svc, inp)
+    except BaseException:
+        svc.pool.release()
+        raise
+    out = await svc.pool.run(t0, "affordance", rgb, box, mask, inp.category, inp.k, inp.return_map)
     out["timings_s"]["request"] = round(time.perf_counter() - t0, 6)
     return out
 
 
-@router.post("/v1/grasp")
-def grasp(body: GraspRequest, svc: GraspService = Depends(service)) -> dict:
-    """The grasp pose for the object: RGB-D in, the chosen grasp (and the affordance answer) out."""
+def _grasp_job(svc: GraspService, body: GraspRequest) -> GraspJob:
     config = svc.config
-    t0 = time.perf_counter()
     depth = decode_depth(b64_bytes(body.depth, "depth"), config)
     h, w = depth.shape
     rgb = None
@@ -149,39 +175,31 @@ def grasp(body: GraspRequest, svc: GraspService = Depends(service)) -> dict:
 
     camera = user_errors(Camera.from_dict, cam_d, "intrinsics/cam_to_world")
     cands = decode_candidates(body.candidates, config) if body.candidates is not None else None
-    timings: dict[str, float] = {"decode": time.perf_counter() - t0}
-    answer = None
+    point = None
     if body.point is not None:
         from runtime.grasp.planner import check_point
 
         if len(body.point) != 2:
             raise ApiError(422, "bad_point", "point: must be [x, y]")
         point = user_errors(check_point, body.point, w, h)
-    else:
-        if rgb is None:
-            raise ApiError(422, "missing_rgb", "rgb is required unless a 2-D 'point' is given")
-        ans = user_errors(svc.affordance, rgb, box, mask, body.category, body.k)
-        point, answer = ans.point, ans.to_json()
-        for k, v in ans.timings.items():
-            timings[f"query_{k}"] = float(v)
-    plan = user_errors(svc.planner.plan, depth, camera, point, box=box, mask=mask, candidates=cands, rgb=rgb)
-    timings.update(plan.timings)
-    timings["total"] = time.perf_counter() - t0
-    d = plan.to_json()
-    if plan.grasp is None:
-        raise ApiError(422, "no_feasible_grasp", f"no feasible grasp: {plan.reason} (candidates {plan.counts})")
-    g = d["grasp"]
-    return {
-        "rotation": g["rotation"],
-        "translation": g["translation"],
-        "width": g["width"],
-        "score": g["score"],
-        "convention": g["convention"],
-        "frame": d["frame"],
-        "contact_point_2d": d["contact_point_2d"],
-        "contact_point_3d": d["contact_point_3d"],
-        "candidates": d["candidates"],
-        "candidate_source": d["candidate_source"],
-        "timings_s": {k: round(float(v), 6) for k, v in timings.items()},
-        "affordance": answer,
-    }
+    elif rgb is None:
+        raise ApiError(422, "missing_rgb", "rgb is required unless a 2-D 'point' is given")
+    return GraspJob(depth, camera, rgb, box, mask, body.category, body.k, point, cands)
+
+
+@router.post("/v1/grasp", dependencies=[Depends(require_token)])
+async def grasp(request: Request, body: GraspRequest, svc: GraspService = Depends(service)) -> dict:
+    """The grasp pose for the object: RGB-D in, the chosen grasp (and the affordance answer) out."""
+    t0 = arrival(request)
+    svc.check_k(body.k)
+    svc.pool.admit()
+    try:
+        job = await run_in_threadpool(_grasp_job, svc, body)
+    except BaseException:
+        svc.pool.release()
+        raise
+    decoded = time.perf_counter()
+    out = await svc.pool.run(t0, "grasp", job)
+    out["timings_s"] = {"decode": round(decoded - t0, 6), **out["timings_s"],
+                        "total": round(time.perf_counter() - t0, 6)}
+    return out

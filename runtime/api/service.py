@@ -1,4 +1,4 @@
-"""What the routes share: the store, one affordance query and one grasp planner."""
+"""What the routes share: the front process's store (stats, the browser) and the query workers."""
 
 from __future__ import annotations
 
@@ -6,50 +6,49 @@ import threading
 
 from runtime.api.config import ApiConfig
 from runtime.api.errors import ApiError
+from runtime.api.workers import QueryPool, QuerySpec, Worker
 
 
 class GraspService:
-    """The store, one affordance query and one grasp planner, shared by all requests."""
+    """The store opened in the server process, and the pool of query workers.
 
-    def __init__(self, store=None, query=None, planner=None, config: ApiConfig = ApiConfig()):
+    With a :class:`QuerySpec` each worker opens its own query (``config.workers`` of them,
+    processes or threads); with a ready ``query``/``planner`` (tests, fakes) one worker
+    thread runs that object. The store here serves only light reads (stats, health, the
+    memory browser), under :attr:`lock`: its DuckDB connection is not thread-safe.
+    """
+
+    def __init__(self, store=None, query=None, planner=None, config: ApiConfig = ApiConfig(),
+                 spec: QuerySpec | None = None):
         self.store = store if store is not None else getattr(query, "store", None)
         self.config = config
-        self._query = query
-        self._planner = planner
-        self._qlock = threading.Lock()
-        self._plock = threading.Lock()
-
-    @property
-    def query(self):
-        with self._qlock:
-            if self._query is None:
-                if self.store is None:
-                    raise ApiError(503, "no_store", "the server has no memory store")
+        self.lock = threading.Lock()
+        if spec is not None:
+            self.pool = QueryPool(config, spec=spec)
+        else:
+            if query is None and self.store is not None:
                 from runtime.query import AffordanceQuery
 
-                self._query = AffordanceQuery(self.store)
-            return self._query
+                query = AffordanceQuery(self.store)
+            self.pool = QueryPool(config, worker=Worker(query, planner, check_ik=config.check_ik))
 
-    @property
-    def planner(self):
-        with self._plock:
-            if self._planner is None:
-                from runtime.grasp.planner import GraspPlanner
-
-                self._planner = GraspPlanner(check_ik=self.config.check_ik)
-            return self._planner
+    def need_store(self):
+        if self.store is None:
+            raise ApiError(503, "no_store", "the server has no memory store")
+        return self.store
 
     def stats(self) -> dict:
         """The store's figures, fresh (new shards included)."""
-        if self.store is None:
-            raise ApiError(503, "no_store", "the server has no memory store")
-        self.store.refresh()
-        with self._qlock:  # the store's DuckDB connection is shared with the query
-            return self.store.stats()
+        store = self.need_store()
+        with self.lock:
+            store.refresh()
+            return store.stats()
 
-    def affordance(self, rgb, box, mask, category, k):
+    def count(self) -> int:
+        store = self.need_store()
+        with self.lock:
+            return store.count()
+
+    def check_k(self, k) -> None:
         if k is not None and k > self.config.max_k:
             raise ApiError(422, "bad_k", f"k = {k} exceeds the limit {self.config.max_k}")
-        q = self.query
-        with self._qlock:  # the query's caches and the store's DuckDB connection are not thread-safe
-            return q.query(rgb, box=box, mask=mask, category=category, k=k)

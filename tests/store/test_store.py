@@ -175,6 +175,33 @@ def test_reader_picks_up_new_commits(tmp_path):
     assert reader.count() == 6
 
 
+def test_reader_reads_only_new_parts_and_reloads_after_compaction(tmp_path):
+    writer = new_store(tmp_path / "s")
+    reader = MemoryStore.open(tmp_path / "s", readonly=True)
+    first = random_records(20, dim=DIM, categories=["cup", "knife"], seed=1)
+    writer.append(first)
+    q = np.stack([r["embedding"] for r in first[:3]])
+    reader.retrieve(q, k=4)
+    index = reader._index_obj()
+    assert (index.loads, index.appends) == (1, 0)
+    for i in range(3):  # three commits, one of them a new category
+        writer.append(random_records(7, dim=DIM, categories=["cup", "mug" if i == 1 else "knife"], seed=10 + i))
+        got = reader.retrieve(q, k=6, category="cup")
+        assert index.loads == 1 and index.appends == i + 1, "a commit that only adds parts is read incrementally"
+    fresh = MemoryStore.open(tmp_path / "s", readonly=True)
+    for cat in (None, "cup", "mug"):
+        a = reader.retrieve(q, k=6, category=cat)
+        b = fresh.retrieve(q, k=6, category=cat)
+        assert [[(h.id, round(h.score, 6)) for h in row] for row in a] == \
+            [[(h.id, round(h.score, 6)) for h in row] for row in b]
+    assert index.matrix.shape[0] == 41 and index.meta.num_rows == 41
+    assert reader.load_crop(got[0][0]).shape == (16, 16, 3)
+    new_store(tmp_path / "s").compact("cup")  # parts vanish: the next search reads everything again
+    again = reader.retrieve(q, k=6)
+    assert index.loads == 2
+    assert [h.id for h in again[0]] == [h.id for h in fresh.retrieve(q, k=6)[0]]
+
+
 def test_reader_bound_mid_commit_rebinds_when_the_writer_renames(tmp_path, monkeypatch):
     """A reader whose views were bound while a commit was between its journal and its renames
     (so to a part's temporary name) gets the committed rows, not a missing-file error."""
