@@ -19,7 +19,7 @@ class ApiConfig:
     executor: str = "process"  # "process" or "thread" (see runtime/api/workers.py for why processes)
     max_queue: int = 8  # requests waiting beyond the running ones; past that: 503 + Retry-After
     deadline_s: float = 10.0  # a request not answered this long after it arrived gets 503 + Retry-After
-    deadline_margin_s: float = 0.05  # the answer leaves this much before the deadline, for the response itself
+    deadline_margin_s: float = 0.15  # a 503 leaves this long before the deadline, to reach the client in time
     cors_origins: tuple[str, ...] = ()  # origins allowed by CORS; empty: CORS off
 
     def __post_init__(self):
