@@ -15,7 +15,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q torch==2.13.0
-	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev]'
+	$(BIN)/python -m pip install -q -c constraints.txt -e '.[dev,rerun]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -40,7 +40,7 @@ lock:
 	$(PYTHON) -m venv .lock-venv
 	.lock-venv/bin/python -m pip install -q --upgrade pip
 	.lock-venv/bin/python -m pip install -q torch==2.13.0
-	.lock-venv/bin/python -m pip install -q -e '.[dev]'
+	.lock-venv/bin/python -m pip install -q -e '.[dev,rerun]'
 	.lock-venv/bin/pip freeze --exclude-editable > .lock-freeze.txt
 	{ sed -n '1,2p' constraints.txt; sed 's/^torch==\([0-9.]*\)+cpu$$/torch==\1/' .lock-freeze.txt; } > constraints.txt.new
 	mv constraints.txt.new constraints.txt

@@ -23,6 +23,10 @@ def register(subparsers) -> None:
     p.add_argument("--k", type=int, default=None, help="memories to retrieve (default 5; = grasp.k)")
     p.add_argument("--no-category", action="store_true", help="do not pass the scene's category to the query")
     p.add_argument("--json", action="store_true", help="print the full outcome as JSON")
+    p.add_argument("--record", metavar="EPISODE.rrd",
+                   help="write the episode to this Rerun recording (.rrd): the image, depth as a world point cloud, the "
+                   "grasp candidates, the chosen grasp, p*, the retrieved memories and the arm's trajectory (needs "
+                   "pip install 'robo-abc-memory[rerun]'; view it with `rerun EPISODE.rrd`)")
     from abc_memory.config import add_config_args
 
     add_config_args(p, ["grasp", "query", "correspondence"])
@@ -67,6 +71,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.k is not None:
         changes["k"] = args.k
     cfg = replace(cfg, **changes)
+    trajectory = None
+    if args.record:  # before anything runs: the extra is there and the path can be one
+        from runtime.grasp.record import check_record_path, require_rerun
+
+        check_record_path(args.record)
+        require_rerun()
+        trajectory = []
     query = None
     if cfg.point_source == "query":
         if not args.store:
@@ -78,8 +89,14 @@ def _run(args: argparse.Namespace) -> int:
         raise UserError(f"--video {args.video}: the file name must end in .mp4")
     cands = _load_candidates(args.candidates) if args.candidates else None
     pipe = ScenePipeline(query, cfg)
-    out = pipe.run(scene, video_path=args.video, frame_path=args.frame, candidates=cands)
+    out = pipe.run(scene, video_path=args.video, frame_path=args.frame, candidates=cands, trajectory=trajectory)
     d = out.to_json()
+    if args.record:
+        from runtime.grasp.record import record_episode
+
+        record_episode(args.record, out, scene, trajectory=trajectory, timestep=cfg.sim.timestep,
+                       store=getattr(query, "store", None))
+        d["recording"] = str(args.record)
     if args.json:
         print(json.dumps(d, indent=2))
         return 0 if out.sim is not None else 1
@@ -115,4 +132,6 @@ def _print(d: dict) -> None:
         t.add_row("video", d["video"])
     if d["frame"]:
         t.add_row("frame", d["frame"])
+    if d.get("recording"):
+        t.add_row("recording", d["recording"])
     c.print(t)

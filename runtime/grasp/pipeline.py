@@ -6,12 +6,16 @@ point: the affordance mask's centroid, snapped onto the mask), plans the grasp f
 the depth image, re-spawns the object from its spec next to a Panda, executes and
 scores the grasp. Pass one :class:`~runtime.query.AffordanceQuery` (or a
 :class:`ScenePipeline`) to reuse models and caches across scenes.
+
+``ScenePipeline.run(..., trajectory=[])`` also collects the arm's trajectory (one
+:class:`~runtime.sim.scene.TrajectoryStep` per simulation step), e.g. for
+:func:`runtime.grasp.record.record_episode`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
@@ -56,6 +60,8 @@ class GraspOutcome:
     frame_path: str | None = None
     gt_point: tuple[float, float] | None = None
     reason: str = ""
+    # the query's AffordanceAnswer itself (its memories and their points), not part of to_json()
+    query_answer: object | None = field(default=None, repr=False)
 
     @property
     def lift_success(self) -> bool:
@@ -132,7 +138,9 @@ class ScenePipeline:
             raise InputError(f"point_source must be 'query' or 'ground_truth', got {config.point_source!r}")
         self.planner = GraspPlanner(config.grasp)
 
-    def run(self, scene_dir, video_path=None, frame_path=None, candidates=None, point_source=None) -> GraspOutcome:
+    def run(self, scene_dir, video_path=None, frame_path=None, candidates=None, point_source=None,
+            trajectory: list | None = None) -> GraspOutcome:
+        """One closed-loop grasp; ``trajectory`` (a list) receives the execution's steps, if it runs."""
         from abc_memory.synth.scenes import load_scene
         from runtime.sim.scene import GraspScene
 
@@ -147,7 +155,7 @@ class ScenePipeline:
         category = str(obj.get("category", ""))
         gt = ground_truth_point(aff_mask)
         timings: dict = {"load": time.perf_counter() - t0}
-        answer, seen = None, None
+        answer, seen, ans = None, None, None
         tq = time.perf_counter()
         if src == "query":
             if self.query is None:
@@ -166,7 +174,7 @@ class ScenePipeline:
         outcome = GraspOutcome(
             scene=str(scene_dir), category=category, affordance_part=str(obj.get("affordance_part", "")),
             point_source=src, point=point, seen=seen, plan=plan, sim=None, timings=timings, answer=answer,
-            gt_point=gt,
+            gt_point=gt, query_answer=ans,
         )
         if plan.grasp is None:
             outcome.reason = plan.reason
@@ -174,7 +182,7 @@ class ScenePipeline:
         ts = time.perf_counter()
         with GraspScene(cfg.sim) as world:
             world.add_object(_spawner(obj))
-            res = world.execute(plan.grasp, video_path=video_path, camera=cam_d)
+            res = world.execute(plan.grasp, video_path=video_path, camera=cam_d, trajectory=trajectory)
             if frame_path is not None:
                 import cv2
 

@@ -61,6 +61,8 @@ class GraspPlan:
     world_frame: bool = True
     ik_error: dict | None = None
     candidate_source: str = "antipodal"
+    # every candidate the selection saw (sampled or given), for inspection; not part of to_json()
+    candidates: list[Grasp] | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
         return {
@@ -164,6 +166,7 @@ class GraspPlanner:
             world_frame=world,
             ik_error=sel.ik_error,
             candidate_source=source,
+            candidates=grasps,
         )
 
 

@@ -20,6 +20,11 @@ Scoring:
   under ``lift_success`` with ``mode = "pull"``);
 - affordance hit: at the first simulation step with any finger-object contact, at least
   ``hit_fraction`` of those contacts lie on the object's affordance links.
+
+Trajectory (optional, for recordings such as :mod:`runtime.grasp.record`): pass a list as
+``execute(..., trajectory=[])`` and it receives one :class:`TrajectoryStep` per simulation
+step (the joints, every Panda link frame and the object's position after that step). Reading
+the state does not change the simulation: the outcome is the same with or without it.
 """
 
 from __future__ import annotations
@@ -30,7 +35,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from runtime.grasp.candidates import Grasp, to_panda_rotation
-from runtime.sim.panda import FINGER_LINKS, Panda, PandaConfig
+from runtime.sim.panda import ARM_JOINTS, FINGER_JOINTS, FINGER_LINKS, GRASP_TARGET_LINK, Panda, PandaConfig
 
 
 @dataclass(frozen=True)
@@ -108,6 +113,24 @@ class SimResult:
         return d
 
 
+@dataclass
+class TrajectoryStep:
+    """The robot and the object after one simulation step (world frame, metres, radians)."""
+
+    step: int  # 0-based simulation step of the execution
+    time: float  # seconds since the execution began, at the end of this step
+    phase: str  # settle, move, approach, close, lift or pull, hold
+    arm_q: np.ndarray  # [7] arm joint positions (ARM_JOINTS)
+    finger_q: np.ndarray  # [2] finger joint positions (FINGER_JOINTS), metres each
+    link_positions: np.ndarray  # [1 + links, 3]: the Panda's base, then each link frame in URDF joint order
+    object_position: np.ndarray  # [3] the object's base
+
+    @property
+    def ee_position(self) -> np.ndarray:
+        """The grasp target (fingertip midpoint, ``panda_grasptarget``)."""
+        return self.link_positions[GRASP_TARGET_LINK + 1]
+
+
 def pull_direction(approach: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """Horizontal pull for a fixed handle: back along the approach when it is mostly
     horizontal (a handle taken from the front), else towards the robot base."""
@@ -180,6 +203,9 @@ class GraspScene:
         p.changeDynamics(self.table, -1, lateralFriction=cfg.table_friction, physicsClientId=self.client)
         self.robot = Panda(self.client, cfg.panda)
         self.obj: SimObject | None = None
+        self._trajectory: list | None = None  # execute(trajectory=...): one TrajectoryStep per step
+        self._trajectory_start = 0
+        self._phase = {"name": "settle"}
 
     def close(self) -> None:
         try:
@@ -208,10 +234,27 @@ class GraspScene:
     def _step(self, n: int, rec: _Recorder | None, on_step=None) -> None:
         for _ in range(n):
             self.p.stepSimulation(physicsClientId=self.client)
+            if self._trajectory is not None:
+                self._trajectory.append(self._sample())
             if on_step is not None:
                 on_step()
             if rec is not None:
                 rec.tick()
+
+    def _sample(self) -> TrajectoryStep:
+        """The state after the step just taken (reads only: no simulation state changes)."""
+        p, c, body = self.p, self.client, self.robot.body
+        links = p.getLinkStates(body, list(range(p.getNumJoints(body, physicsClientId=c))),
+                                computeForwardKinematics=True, physicsClientId=c)
+        base = p.getBasePositionAndOrientation(body, physicsClientId=c)[0]
+        q = [s[0] for s in p.getJointStates(body, list(ARM_JOINTS + FINGER_JOINTS), physicsClientId=c)]
+        obj = p.getBasePositionAndOrientation(self.obj.body_id, physicsClientId=c)[0]
+        i = len(self._trajectory) - self._trajectory_start
+        return TrajectoryStep(
+            step=i, time=(i + 1) * self.cfg.timestep, phase=self._phase["name"],
+            arm_q=np.array(q[: len(ARM_JOINTS)]), finger_q=np.array(q[len(ARM_JOINTS):]),
+            link_positions=np.array([base] + [s[4] for s in links], float), object_position=np.array(obj, float),
+        )
 
     def _finger_contacts(self, link_filter=None) -> list[tuple[int, int]]:
         """(finger link, object link) for every current finger-object contact."""
@@ -274,8 +317,11 @@ class GraspScene:
             travelled += max(float(moved @ d), 0.0)
             pos = new
 
-    def execute(self, grasp: Grasp, video_path=None, camera: dict | None = None) -> SimResult:
-        """Run the grasp on the object added with :meth:`add_object` and score it."""
+    def execute(self, grasp: Grasp, video_path=None, camera: dict | None = None,
+                trajectory: list | None = None) -> SimResult:
+        """Run the grasp on the object added with :meth:`add_object` and score it.
+
+        ``trajectory``: a list that receives one :class:`TrajectoryStep` per simulation step."""
         cfg, p = self.cfg, self.p
         assert self.obj is not None, "add_object() first"
         rec = None
@@ -283,14 +329,18 @@ class GraspScene:
             w, h = cfg.video_size
             proj = camera["projection_matrix"]
             rec = _Recorder(p, self.client, video_path, camera["view_matrix"], proj, cfg.video_fps, (w, h), cfg.timestep)
+        self._trajectory = trajectory
+        self._trajectory_start = len(trajectory) if trajectory is not None else 0
         try:
             return self._execute(grasp, rec)
         finally:
+            self._trajectory = None
             if rec is not None:
                 rec.close()
 
     def _execute(self, grasp: Grasp, rec) -> SimResult:
         cfg, p, robot, obj = self.cfg, self.p, self.robot, self.obj
+        phase = self._phase = {"name": "settle"}
         rot = to_panda_rotation(grasp.rotation)
         approach = np.asarray(grasp.rotation)[:, 0]
         centre = np.asarray(grasp.translation, float)
@@ -321,7 +371,7 @@ class GraspScene:
                              frames=rec.count if rec else 0)
 
         first: dict = {"links": [], "phase": None}
-        phase = {"name": "move"}
+        phase["name"] = "move"
 
         aff_links = set(obj.affordance_links)
         held = {"motion": 0.0}
