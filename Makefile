@@ -9,7 +9,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all lint demo bench clean lock wheel-smoke
+.PHONY: install test test-all lint demo bench clean lock wheel-smoke browser-deps
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,13 @@ test-all: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check --no-cache .
 	$(BIN)/python tools/check_imports.py
+
+# Debian's chromium and chromium-driver (/usr/bin/chromium, /usr/bin/chromedriver): the memory browser's
+# test drives the page in a real headless browser (tests/api/test_browser.py skips without them). Root or sudo.
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+browser-deps:
+	$(SUDO) apt-get update
+	$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y chromium chromium-driver
 
 # The wheel, installed (not editable) into a fresh venv, on a small store: what a user of `pip install` gets.
 wheel-smoke: $(STAMP)

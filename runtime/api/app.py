@@ -30,6 +30,7 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from abc_memory import __version__
+from runtime.api.browser import router as browser_router
 from runtime.api.config import ApiConfig
 from runtime.api.errors import install_error_handlers
 from runtime.api.limits import BodyLimit, StampArrival
@@ -79,6 +80,7 @@ def create_app(store=None, query=None, planner=None, config: ApiConfig = ApiConf
                            allow_headers=["Authorization", "Content-Type"])
     app.add_middleware(StampArrival)
     app.include_router(router)
+    app.include_router(browser_router)  # the memory browser page at / and its read-only JSON
     return app
 
 

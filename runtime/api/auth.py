@@ -9,7 +9,8 @@ The token comes from a file (``--token-file``; one line, surrounding whitespace
 dropped) or the environment variable :data:`TOKEN_ENV`; it is never part of a
 config file or a stored config. ``/`` (the browser page's static files),
 ``/v1/health`` and ``/v1/ready`` stay open so that a load balancer and the page
-itself can load; every other route needs ``Authorization: Bearer <token>``.
+itself can load (without the token they say only whether the server is up and
+ready, not what it holds); every other route needs ``Authorization: Bearer <token>``.
 """
 
 from __future__ import annotations
@@ -61,15 +62,20 @@ def check_bind(host: str, token: bytes | None) -> None:
                         "the memory otherwise")
 
 
+def authorized(request: Request) -> bool:
+    """Whether the request may see data: no token is set, or it carries the right one."""
+    expected: bytes | None = getattr(request.app.state, "token", None)
+    if expected is None:
+        return True
+    scheme, _, cred = request.headers.get("authorization", "").partition(" ")
+    given = cred.strip().encode() if scheme.lower() == "bearer" else b""
+    return hmac.compare_digest(given, expected)
+
+
 def require_token(request: Request) -> None:
     """FastAPI dependency: 401 unless the request carries the app's token (when one is set).
 
     A missing and a wrong token get the same answer, so a client learns nothing from it."""
-    expected: bytes | None = getattr(request.app.state, "token", None)
-    if expected is None:
-        return
-    scheme, _, cred = request.headers.get("authorization", "").partition(" ")
-    given = cred.strip().encode() if scheme.lower() == "bearer" else b""
-    if not hmac.compare_digest(given, expected):
+    if not authorized(request):
         raise ApiError(401, "unauthorized", "a valid bearer token is required (Authorization: Bearer <token>)",
                        headers={"WWW-Authenticate": 'Bearer realm="robo-abc"'})

@@ -19,7 +19,7 @@ from fastapi.exceptions import RequestValidationError
 from starlette.concurrency import run_in_threadpool
 
 from abc_memory import __version__
-from runtime.api.auth import require_token
+from runtime.api.auth import authorized, require_token
 from runtime.api.decoding import (
     b64_bytes,
     check_box,
@@ -97,23 +97,25 @@ async def affordance_input(request: Request) -> AffordanceInput:
 
 
 @router.get("/v1/health")
-def health(svc: GraspService = Depends(service)) -> dict:
-    """Liveness: answers at once, also under load (queries run in the workers, not here)."""
+def health(request: Request, svc: GraspService = Depends(service)) -> dict:
+    """Liveness: answers at once, also under load (queries run in the workers, not here). What the
+    memory holds is told only to a request that may see data."""
     out: dict[str, Any] = {"status": "ok", "version": __version__, "ready": svc.pool.ready}
-    if svc.store is not None:
+    if svc.store is not None and authorized(request):
         out["memories"] = svc.count()
         out["encoder_id"] = svc.store.info.encoder_id
     return out
 
 
 @router.get("/v1/ready")
-def ready(svc: GraspService = Depends(service)):
+def ready(request: Request, svc: GraspService = Depends(service)):
     """Readiness: 200 once every query worker has loaded the memory, else 503 with the reason."""
     from fastapi.responses import JSONResponse
 
     body = {"ready": svc.pool.ready, "error": svc.pool.error, **svc.pool.status()}
     if svc.pool.ready:
-        body["memories"] = sum(w.get("memories", 0) for w in svc.pool.workers_seen[:1])
+        if authorized(request):
+            body["memories"] = sum(w.get("memories", 0) for w in svc.pool.workers_seen[:1])
         return body
     return JSONResponse(body, status_code=503, headers={"Retry-After": "1"})
 

@@ -30,7 +30,9 @@ class GraspService:
                 from runtime.query import AffordanceQuery
 
                 query = AffordanceQuery(self.store)
-            self.pool = QueryPool(config, worker=Worker(query, planner, check_ik=config.check_ik))
+            shared = query is not None and getattr(query, "store", None) is self.store and self.store is not None
+            self.pool = QueryPool(config, worker=Worker(query, planner, check_ik=config.check_ik,
+                                                        lock=self.lock if shared else None))
 
     def need_store(self):
         if self.store is None:

@@ -20,6 +20,7 @@ never counts a busy worker as free.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import os
@@ -85,10 +86,12 @@ class GraspJob:
 class Worker:
     """One query and one planner, used by one thread at a time."""
 
-    def __init__(self, query=None, planner=None, check_ik: bool = True):
+    def __init__(self, query=None, planner=None, check_ik: bool = True, lock=None):
         self.query = query
         self._planner = planner
         self.check_ik = check_ik
+        # held around every query when the store is shared with the server's own reads (a ready query object)
+        self._lock = lock if lock is not None else contextlib.nullcontext()
 
     @property
     def planner(self):
@@ -107,16 +110,18 @@ class Worker:
         """Load what the first query would (the embedding matrix, the encoder); say who and how much."""
         q = self._need_query()
         store = q.store
-        n = store.count()
-        if n:
-            q.encoder.encode([np.zeros((32, 32, 3), np.uint8)])
-            store.retrieve(np.ones(store.info.embedding_dim, np.float32), k=1, encoder_id=q.encoder.id)
+        with self._lock:
+            n = store.count()
+            if n:
+                q.encoder.encode([np.zeros((32, 32, 3), np.uint8)])
+                store.retrieve(np.ones(store.info.embedding_dim, np.float32), k=1, encoder_id=q.encoder.id)
         time.sleep(0.2)  # hold this worker a moment, so each warm-up lands on another one
         return {"pid": os.getpid(), "thread": threading.get_ident(), "memories": n}
 
     def affordance(self, rgb, box, mask, category, k, return_map: bool = False) -> dict:
         q = self._need_query()
-        ans = user_errors(q.query, rgb, box=box, mask=mask, category=category, k=k, return_maps=return_map)
+        with self._lock:
+            ans = user_errors(q.query, rgb, box=box, mask=mask, category=category, k=k, return_maps=return_map)
         out = ans.to_json()
         if return_map:
             out["similarity_map_png"] = _map_png(ans)
@@ -128,7 +133,8 @@ class Worker:
         point = job.point
         if point is None:
             q = self._need_query()
-            ans = user_errors(q.query, job.rgb, box=job.box, mask=job.mask, category=job.category, k=job.k)
+            with self._lock:
+                ans = user_errors(q.query, job.rgb, box=job.box, mask=job.mask, category=job.category, k=job.k)
             point, answer = ans.point, ans.to_json()
             for key, v in ans.timings.items():
                 timings[f"query_{key}"] = float(v)

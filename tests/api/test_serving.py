@@ -80,7 +80,9 @@ def test_token_required_wrong_and_right(store_dir, tool_scene):
         ok = c.post("/v1/affordance", json=body, headers={"Authorization": f"Bearer {TOKEN}"})
         assert ok.status_code == 200, ok.text
         assert c.get("/v1/memory/stats", headers={"Authorization": f"Bearer {TOKEN}"}).json()["records"] == 2
-        assert c.get("/v1/health").status_code == 200  # liveness stays open for load balancers
+        h = c.get("/v1/health")  # liveness stays open for load balancers, without what the memory holds
+        assert h.status_code == 200 and h.json()["status"] == "ok" and "memories" not in h.json()
+        assert c.get("/v1/health", headers={"Authorization": f"Bearer {TOKEN}"}).json()["memories"] == 2
         assert c.get("/v1/ready").status_code in (200, 503)
 
 
