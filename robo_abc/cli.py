@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "abc_memory.store.cli",  # sql, stats, check, compact
     "runtime.query_cli",  # query
     "runtime.correspondence.cli",  # correspond
+    "runtime.correspondence.dift_cache",  # dift-cache warm|info
     "runtime.eval.cli",  # eval affordance
     "runtime.grasp.cli",  # grasp
     "runtime.api.cli",  # serve

@@ -8,7 +8,9 @@ Robo-ABC at run time (Sec. 3.3 and the appendix, "Affordance Mapping"):
    category when that category is stored ("seen"), from all categories otherwise
    ("unseen");
 3. map each memory's contact points (5 in crop pixels) to the target crop with
-   the dense-correspondence backend, one by one, and average the mapped points;
+   the dense-correspondence backend and average the mapped points (a backend with
+   ``map_many`` takes the k memories at once: DIFT computes the target's features
+   once and reads the memories' from its source-feature cache);
 4. answer with the memory whose correspondence similarity is highest: its
    averaged mapped point, in pixels of the full image, is the contact point.
 
@@ -46,7 +48,7 @@ class QueryConfig:
     # the others, sum_j sim_j * exp(-d_ij^2 / (2 (sigma * crop diagonal)^2)).
     selection: str = "similarity"
     consensus_sigma: float = 0.1
-    workers: int = 2  # threads mapping the k memories; the answer does not depend on it
+    workers: int = 2  # threads mapping the k memories (backends without map_many); the answer does not depend on it
 
     def __post_init__(self):
         if self.selection not in SELECTIONS:
@@ -245,9 +247,14 @@ class AffordanceQuery:
 
     ``encoder`` defaults to the one matching ``store.info.encoder_id``;
     ``backend`` to the weight-free default correspondence backend.
+    ``feature_cache``: ``"auto"`` opens the source-feature cache the backend's
+    config names (DIFT: ``dift.cache``, default ``<store>/cache/dift``; none for
+    backends without one), None runs without, or a
+    ``runtime.correspondence.dift_cache.SourceFeatureCache`` to share.
     """
 
-    def __init__(self, store, encoder=None, backend=None, config: QueryConfig = QueryConfig(), encoder_path=None):
+    def __init__(self, store, encoder=None, backend=None, config: QueryConfig = QueryConfig(), encoder_path=None,
+                 feature_cache="auto"):
         self.store = store
         self.config = config
         self.encoder = encoder if encoder is not None else default_encoder(store.info.encoder_id, encoder_path)
@@ -261,6 +268,11 @@ class AffordanceQuery:
 
             backend = get_backend("default")
         self.backend = backend
+        if isinstance(feature_cache, str) and feature_cache == "auto":
+            from runtime.correspondence.dift_cache import open_feature_cache
+
+            feature_cache = open_feature_cache(backend, store.root)
+        self.feature_cache = feature_cache
         self._crops: dict[str, np.ndarray] = {}
 
     def _crop(self, hit) -> np.ndarray:
@@ -315,7 +327,12 @@ class AffordanceQuery:
         def map_one(item):
             return self.backend.map_points(item[0], item[1], target, category=label, return_maps=return_maps)
 
-        if self.config.workers > 1 and len(sources) > 1:
+        if callable(getattr(self.backend, "map_many", None)):
+            # One batch for the k memories (DIFT: the target's features once, the memories' source
+            # features from the cache where it holds them); in retrieval order.
+            results = self.backend.map_many([(hit.id, crop, pts) for hit, (crop, pts) in zip(hits, sources)],
+                                            target, category=label, return_maps=return_maps, cache=self.feature_cache)
+        elif self.config.workers > 1 and len(sources) > 1:
             from concurrent.futures import ThreadPoolExecutor
 
             with ThreadPoolExecutor(min(self.config.workers, len(sources))) as pool:

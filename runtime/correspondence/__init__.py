@@ -10,6 +10,7 @@ keep the one with the highest similarity.
 from __future__ import annotations
 
 from .base import CorrespondenceResult, similarity_heatmap
+from .dift_cache import SourceFeatureCache, open_feature_cache, warm_cache
 from .variants import VARIANT_NAMES, make_variants
 
 BACKENDS = ("default", "dift")
@@ -49,7 +50,10 @@ __all__ = [
     "BACKENDS",
     "VARIANT_NAMES",
     "CorrespondenceResult",
+    "SourceFeatureCache",
     "get_backend",
     "make_variants",
+    "open_feature_cache",
     "similarity_heatmap",
+    "warm_cache",
 ]

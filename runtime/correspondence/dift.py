@@ -14,7 +14,19 @@ ensemble, go through the VAE and the UNet as one batch (split only when it is
 larger than ``max_batch``). The ensemble's noise (and the VAE's latent sample)
 is seeded and *shared* by all images of a call (common random numbers): the
 source and the target are perturbed alike, so an image matched with itself
-gives identical features, and the same inputs give the same output.
+gives identical features, and the same inputs give the same output. The noise
+is drawn per ensemble member, not per image, so an image's features do not
+depend on what else is in the batch.
+
+Source and target apart: only the source's features *at its contact points*
+take part in the match (per variant, ``[N, C]`` unit vectors), so
+:meth:`DiftBackend.source_features` computes those alone and
+:meth:`DiftBackend.map_many` maps k memories onto one target running the UNet
+on the target once (``ensemble_size`` images), with the memories' source
+vectors taken from a content-addressed cache (``runtime.correspondence.dift_cache``)
+where it holds them. :meth:`DiftBackend.map_points` keeps the single-pair path
+(source variants and target in one batch); the two agree to float rounding
+(kernels may round differently at another batch size), see ``map_many``.
 
 Weights are never downloaded: they come from ``model_path`` (a folder in the
 diffusers layout: ``unet/ vae/ text_encoder/ tokenizer/ scheduler/``, e.g.
@@ -28,7 +40,8 @@ from __future__ import annotations
 
 import hashlib
 import os
-from dataclasses import dataclass, fields
+import threading
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import ClassVar
 
@@ -42,6 +55,27 @@ from .variants import VARIANT_NAMES, transform_image, transform_points
 ENV_VAR = "ROBO_ABC_DIFT_PATH"
 HF_REPO = "stabilityai/stable-diffusion-2-1"
 SUBFOLDERS = ("unet", "vae", "text_encoder", "tokenizer", "scheduler")
+
+
+@dataclass(frozen=True)
+class DiftCacheConfig:
+    """Where a query keeps the DIFT features of memory records' contact points
+    (``runtime.correspondence.dift_cache``). None of it changes an answer."""
+
+    # Off: every query runs the UNet on all k memories' 8 variants again (k x 64 images more per query).
+    enabled: bool = True
+    # Relative: inside the store folder (beside memory/, never in it); absolute: anywhere, e.g. a writable
+    # disk when the store is on read-only media. Several server processes may share it.
+    folder: str = "cache/dift"
+    # Records whose source vectors are also kept in the process (LRU); one record is 8 variants x 5
+    # points x C float32 (about 200 KB at SD 2.1's C = 1280), so 256 records are about 50 MB.
+    memory_items: int = 256
+
+    def __post_init__(self):
+        if not str(self.folder).strip():
+            raise ValueError("DiftCacheConfig.folder must name a folder (set enabled = false to turn the cache off)")
+        if self.memory_items < 0:
+            raise ValueError(f"DiftCacheConfig.memory_items must be >= 0, got {self.memory_items}")
 
 
 @dataclass(frozen=True)
@@ -64,6 +98,8 @@ class DiftConfig:
     # automatically on a CUDA out-of-memory error.
     max_batch: int = 72
     variants: tuple[str, ...] = VARIANT_NAMES
+    # The source-feature cache of AffordanceQuery (engineering, not a feature parameter: not in the id).
+    cache: DiftCacheConfig = field(default_factory=DiftCacheConfig)
 
     def __post_init__(self):
         if self.img_size < 8 or self.img_size % 8:
@@ -164,7 +200,40 @@ class DiftModel:
         self.path = path
         self.id = model_id(path)
         self._prompts: dict[str, object] = {}
+        self._count_lock = threading.Lock()
+        self._unet_lock = threading.Lock()
+        self._fingerprint: str | None = None
         self.unet_calls = 0  # UNet forward passes made (the tests check the batching)
+        self.unet_images = 0  # UNet batch rows whose features were computed (images x ensemble draws)
+
+    def weights_fingerprint(self) -> str:
+        """A hash of the weight files' bytes, sampled (size, and 64 KiB at 16 evenly spaced offsets
+        of each file): ``id`` covers only names and sizes, so a fine-tune with the same shapes keeps
+        the id; the feature cache's key takes this too so that it never serves another model's
+        features. Computed once (about 1 MiB read per weight file)."""
+        if self._fingerprint is None:
+            h = hashlib.sha256()
+            chunk, samples = 1 << 16, 16
+            for sub in SUBFOLDERS:
+                for f in sorted((self.path / sub).iterdir()):
+                    if not f.is_file() or f.suffix == ".json":
+                        continue
+                    size = f.stat().st_size
+                    h.update(f"{sub}/{f.name}:{size}".encode())
+                    with open(f, "rb") as fh:
+                        for j in range(samples):
+                            fh.seek(max(0, (size - chunk) * j // (samples - 1)))
+                            h.update(fh.read(chunk))
+            self._fingerprint = h.hexdigest()[:16]
+        return self._fingerprint
+
+    def feature_channels(self, cfg: DiftConfig) -> int:
+        """Channels of ``unet.up_blocks[cfg.up_ft_index]``'s output (diffusers' up-block ``i`` ends
+        with ``reversed(block_out_channels)[i]`` channels)."""
+        chans = list(reversed(self.unet.config.block_out_channels))
+        if not 0 <= cfg.up_ft_index < len(chans):
+            raise UserError(f"DiftConfig.up_ft_index={cfg.up_ft_index}: this UNet has {len(chans)} up-blocks")
+        return int(chans[cfg.up_ft_index])
 
     def text_embedding(self, prompt: str):
         """[1, L, D] CLIP text embedding of ``prompt``, computed once per prompt."""
@@ -232,17 +301,27 @@ class DiftModel:
             box["ft"] = output[0] if isinstance(output, tuple) else output
             raise _StopForward
 
-        handle = blocks[cfg.up_ft_index].register_forward_hook(hook)
-        try:
-            self.unet_calls += 1
-            self.unet(latents, ts, encoder_hidden_states=emb)
-        except _StopForward:
-            pass
-        finally:
-            handle.remove()
+        # One pass at a time: the hook is the module's, so a pass in another thread (the query's
+        # worker threads) would fire it and stop, or be read as, this one.
+        with self._unet_lock:
+            handle = blocks[cfg.up_ft_index].register_forward_hook(hook)
+            try:
+                with self._count_lock:
+                    self.unet_calls += 1
+                self.unet(latents, ts, encoder_hidden_states=emb)
+            except _StopForward:
+                pass
+            finally:
+                handle.remove()
         if "ft" not in box:
             raise RuntimeError("DIFT: the UNet forward pass never reached the feature up-block")
+        with self._count_lock:
+            self.unet_images += len(latents)
         return box["ft"]
+
+
+#: DiftConfig fields that change how features are computed or kept, never their values.
+_NOT_FEATURES = ("max_batch", "cache")
 
 
 def _config_tag(cfg: DiftConfig) -> str:
@@ -252,14 +331,21 @@ def _config_tag(cfg: DiftConfig) -> str:
     parts = []
     for f in fields(DiftConfig):
         v = getattr(cfg, f.name)
-        if f.name == "max_batch" or v == getattr(d, f.name):
+        if f.name in _NOT_FEATURES or v == getattr(d, f.name):
             continue
         parts.append(f"{f.name}={'+'.join(v) if isinstance(v, tuple) else v}")
     return ":" + ",".join(parts) if parts else ""
 
 
 class DiftBackend:
-    """Dense correspondence from DIFT features (see the module docstring)."""
+    """Dense correspondence from DIFT features (see the module docstring).
+
+    :meth:`map_points` maps one source onto one target (its 8 variants and the
+    target in one UNet batch). :meth:`map_many` maps several memory records onto
+    one target: the target's features once, each record's source vectors from a
+    feature cache when it holds them (:meth:`source_features` otherwise); per
+    record the same answer as :meth:`map_points` up to float rounding.
+    """
 
     name = "dift"
 
@@ -268,36 +354,53 @@ class DiftBackend:
         self.model = DiftModel(resolve_model_path(model_path), device=device, dtype=dtype)
         self.id = self.model.id + _config_tag(self.config)
 
-    def map_points(self, source_rgb, source_points, target_rgb, category=None, return_maps=False):
-        """Map ``source_points`` onto ``target_rgb``; ``category`` fills the prompt."""
+    # ------------------------------------------------------------------ the pieces
+    def _variant_names(self) -> tuple[str, ...]:
+        names = tuple(self.config.variants)
+        if not names or any(n not in VARIANT_NAMES for n in names):
+            raise ValueError(f"DiftConfig.variants must be a non-empty subset of {VARIANT_NAMES}")
+        return names
+
+    @staticmethod
+    def _variants(src: np.ndarray, pts: np.ndarray, names) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        return [transform_image(src, n) for n in names], [transform_points(pts, src.shape, n) for n in names]
+
+    @staticmethod
+    def _point_vectors(ft, v_img, v_pts):
+        """``[V, N, C]`` unit vectors: variant ``i``'s feature map ``ft[i]`` upsampled (bilinear) to
+        the variant's size and read at its points rounded to pixels."""
         import torch
         import torch.nn.functional as F
 
-        cfg = self.config
-        src = check_image(source_rgb, "source image")
-        tgt = check_image(target_rgb, "target image")
-        pts = check_points(source_points, src, "source points")
-        names = tuple(cfg.variants)
-        if not names or any(n not in VARIANT_NAMES for n in names):
-            raise ValueError(f"DiftConfig.variants must be a non-empty subset of {VARIANT_NAMES}")
-        v_img = [transform_image(src, n) for n in names]
-        v_pts = [transform_points(pts, src.shape, n) for n in names]
-
-        ft = self.model.features(v_img + [tgt], cfg.prompt(category), cfg)  # [V+1, C, h, w] float32
-        ht, wt = tgt.shape[:2]
-        tft = F.interpolate(ft[-1:], size=(ht, wt), mode="bilinear", align_corners=False)[0]
-        tft = F.normalize(tft.reshape(tft.shape[0], -1), dim=0)  # [C, Ht*Wt]
-        n_pts = len(pts)
-        best = torch.empty((len(names), n_pts))
-        arg = torch.empty((len(names), n_pts), dtype=torch.long)
-        sims_all = []
+        out = []
         for i, (im, p) in enumerate(zip(v_img, v_pts)):
             hv, wv = im.shape[:2]
             sft = F.interpolate(ft[i:i + 1], size=(hv, wv), mode="bilinear", align_corners=False)[0]
             xi = torch.from_numpy(np.clip(np.rint(p[:, 0]), 0, wv - 1).astype(np.int64)).to(sft.device)
             yi = torch.from_numpy(np.clip(np.rint(p[:, 1]), 0, hv - 1).astype(np.int64)).to(sft.device)
-            vec = F.normalize(sft[:, yi, xi].T, dim=1)  # [N, C]
-            sim = vec @ tft  # [N, Ht*Wt]
+            out.append(F.normalize(sft[:, yi, xi].T, dim=1))  # [N, C]
+        return torch.stack(out)
+
+    @staticmethod
+    def _target_matrix(ft, shape):
+        """``[C, Ht*Wt]``: the target's feature map ``ft`` ([1, C, h, w]) upsampled to its size, unit columns."""
+        import torch.nn.functional as F
+
+        ht, wt = int(shape[0]), int(shape[1])
+        tft = F.interpolate(ft, size=(ht, wt), mode="bilinear", align_corners=False)[0]
+        return F.normalize(tft.reshape(tft.shape[0], -1), dim=0)
+
+    def _match(self, svec, tft, shape, names, return_maps) -> CorrespondenceResult:
+        """Cosine of every source vector ([V, N, C]) with every target pixel; the variant vote."""
+        import torch
+
+        ht, wt = int(shape[0]), int(shape[1])
+        n_pts = int(svec.shape[1])
+        best = torch.empty((len(names), n_pts))
+        arg = torch.empty((len(names), n_pts), dtype=torch.long)
+        sims_all = []
+        for i in range(len(names)):
+            sim = svec[i] @ tft  # [N, Ht*Wt]
             m, a = sim.max(dim=1)
             best[i], arg[i] = m.cpu(), a.cpu()
             sims_all.append(sim if return_maps else None)
@@ -311,3 +414,89 @@ class DiftBackend:
             target_points=out, similarity=scores[win], maps=maps, variant=win, variant_scores=scores,
             point_similarities=best[vi].numpy().astype(np.float32), backend_id=self.id,
         )
+
+    def _source_vectors(self, src: np.ndarray, pts: np.ndarray, prompt: str, names) -> np.ndarray:
+        """float32 ``[V, N, C]`` source vectors of one checked record, its V variants alone in one
+        ``features`` call: the same batch whoever asks (a query, cold or warm, or the warm-up), so the
+        vectors are bit-identical wherever they are computed (float kernels may round differently for
+        other batch sizes)."""
+        v_img, v_pts = self._variants(src, pts, names)
+        ft = self.model.features(v_img, prompt, self.config)  # [V, C, h, w]
+        return self._point_vectors(ft, v_img, v_pts).cpu().numpy().astype(np.float32, copy=False)
+
+    # ------------------------------------------------------------------ public
+    def cache_key(self, prompt: str) -> dict:
+        """What the source vectors of a record depend on besides the record (whose id hashes its crop
+        and points): the model and the feature parameters (``id``), the weights' bytes, the dtype the
+        model runs in, the variants in their order and the prompt."""
+        return {"backend_id": self.id, "weights": self.model.weights_fingerprint(),
+                "dtype": str(self.model.dtype).replace("torch.", ""), "variants": list(self._variant_names()),
+                "prompt": prompt}
+
+    def feature_channels(self) -> int:
+        """C, the length of a feature vector."""
+        return self.model.feature_channels(self.config)
+
+    def source_features(self, source_rgb, source_points, category=None) -> np.ndarray:
+        """float32 ``[V, N, C]``: per variant (``config.variants`` order), the unit feature vectors at
+        the variant's contact points, those :meth:`map_many` compares with the target (what
+        :meth:`map_points` computes too, there in one batch with the target)."""
+        src = check_image(source_rgb, "source image")
+        pts = check_points(source_points, src, "source points")
+        return self._source_vectors(src, pts, self.config.prompt(category), self._variant_names())
+
+    def map_points(self, source_rgb, source_points, target_rgb, category=None, return_maps=False):
+        """Map ``source_points`` onto ``target_rgb``; ``category`` fills the prompt."""
+        cfg = self.config
+        src = check_image(source_rgb, "source image")
+        tgt = check_image(target_rgb, "target image")
+        pts = check_points(source_points, src, "source points")
+        names = self._variant_names()
+        v_img, v_pts = self._variants(src, pts, names)
+        ft = self.model.features(v_img + [tgt], cfg.prompt(category), cfg)  # [V+1, C, h, w] float32
+        svec = self._point_vectors(ft[:-1], v_img, v_pts)
+        return self._match(svec, self._target_matrix(ft[-1:], tgt.shape), tgt.shape, names, return_maps)
+
+    def map_many(self, sources, target_rgb, category=None, return_maps=False, cache=None) -> list[CorrespondenceResult]:
+        """Map each ``(record_id, source_rgb, source_points)`` of ``sources`` onto ``target_rgb``.
+
+        The target goes through the UNet once (``ensemble_size`` images). A source's vectors come
+        from ``cache`` (``dift_cache.SourceFeatureCache``, or None) when it holds them for this
+        record id and :meth:`cache_key`, else they are computed (``len(variants) x ensemble_size``
+        images per record) and put there. A ``record_id`` of None is never cached. Results are in
+        the order of ``sources``.
+
+        Cache cold, warm or off, the answers are bit-identical: a record's vectors always come from
+        the same batch (its variants alone) and the target's from its own. Against
+        :meth:`map_points` (variants and target in one batch) they agree to float rounding (about
+        1e-6 in a similarity on CPU): float kernels may round differently for another batch size,
+        so where two target pixels tie to that precision the argmax may take the other one.
+        """
+        import torch
+
+        cfg = self.config
+        names = self._variant_names()
+        tgt = check_image(target_rgb, "target image")
+        items = []
+        for j, (rid, rgb, pts) in enumerate(sources):
+            src = check_image(rgb, f"source image {j}")
+            items.append((None if rid is None else str(rid), src, check_points(pts, src, f"source points {j}")))
+        if not items:
+            return []
+        prompt = cfg.prompt(category)
+        tft = self._target_matrix(self.model.features([tgt], prompt, cfg), tgt.shape)
+        channels = int(tft.shape[0])
+        key = cache.key(self.cache_key(prompt)) if cache is not None else None
+        vecs: list[np.ndarray | None] = [None] * len(items)
+        if cache is not None:
+            for j, (rid, _, pts) in enumerate(items):
+                if rid is not None:
+                    vecs[j] = cache.get(key, rid, (len(names), len(pts), channels))
+        for j, (rid, src, pts) in enumerate(items):
+            if vecs[j] is None:
+                vecs[j] = self._source_vectors(src, pts, prompt, names)
+                if cache is not None and rid is not None:
+                    cache.put(key, rid, vecs[j])
+        # (a copy: cached arrays are read-only)
+        return [self._match(torch.from_numpy(np.array(v, dtype=np.float32)).to(tft.device), tft, tgt.shape, names,
+                            return_maps) for v in vecs]
