@@ -116,6 +116,7 @@ def ready(request: Request, svc: GraspService = Depends(service)):
     if svc.pool.ready:
         if authorized(request):
             body["memories"] = sum(w.get("memories", 0) for w in svc.pool.workers_seen[:1])
+            body["worker_pids"] = sorted({w["pid"] for w in svc.pool.workers_seen})
         return body
     return JSONResponse(body, status_code=503, headers={"Retry-After": "1"})
 

@@ -178,6 +178,20 @@ def _init_spec(spec: QuerySpec) -> None:
     _LOCAL.worker = spec.open_worker()
 
 
+def _init_process(spec: QuerySpec) -> None:
+    """A worker process: open the query, and exit when the server process is gone (even SIGKILLed),
+    so no worker outlives its server."""
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+    _init_spec(spec)
+
+
 def _init_fixed(worker: Worker) -> None:
     _LOCAL.worker = worker
 
@@ -220,7 +234,7 @@ class QueryPool:
 
             # spawn: the server process has threads (uvicorn, DuckDB); forking them is unsafe
             return ProcessPoolExecutor(self.n, mp_context=mp.get_context("spawn"),
-                                       initializer=_init_spec, initargs=(self.spec,))
+                                       initializer=_init_process, initargs=(self.spec,))
         return ThreadPoolExecutor(self.n, thread_name_prefix="query", initializer=_init_spec, initargs=(self.spec,))
 
     def start(self) -> None:
@@ -242,10 +256,22 @@ class QueryPool:
         self.workers_seen = seen
         self.ready = True
 
-    def close(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown(wait=False, cancel_futures=True)
-            self._executor = None
+    def close(self, grace_s: float = 5.0) -> None:
+        """Stop the workers: queued work is dropped, running work gets ``grace_s`` to end, then
+        worker processes are terminated (none is left behind when the server stops)."""
+        ex, self._executor = self._executor, None
+        if ex is None:
+            return
+        procs = list((getattr(ex, "_processes", None) or {}).values())  # a process pool's workers
+        ex.shutdown(wait=False, cancel_futures=True)
+        t_end = time.monotonic() + grace_s
+        for proc in procs:
+            proc.join(max(0.0, t_end - time.monotonic()))
+        for proc in procs:
+            if proc.is_alive():
+                log.warning("query worker %s did not stop in %.0f s; terminating it", proc.pid, grace_s)
+                proc.terminate()
+                proc.join(2.0)
 
     def _restart(self) -> None:
         log.error("a query worker died; restarting the pool")

@@ -6,6 +6,7 @@ import base64
 import pickle
 import threading
 import time
+from pathlib import Path
 
 import cv2
 import httpx
@@ -225,3 +226,42 @@ def test_cors_is_off_unless_configured(store_dir):
         assert r.headers["access-control-allow-origin"] == "http://robot.lab"
         other = c.options("/v1/affordance", headers={**pre, "Origin": "http://elsewhere"})
         assert other.headers.get("access-control-allow-origin") != "http://elsewhere"
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return True
+    return "\nState:\tZ" in state  # a zombie has exited; only its parent's reaping is left
+
+
+def test_no_worker_outlives_a_killed_server(store_dir):
+    """SIGKILL the server: its worker processes notice and exit (they would block forever otherwise)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from tests.support.live_server import free_port
+
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "robo_abc", "serve", "--store", str(store_dir), "--port", str(port),
+                             "--workers", "2", "--log-level", "warning"])
+    try:
+        _wait(lambda: _ready(port), "the server to be ready", 120)
+        pids = httpx.get(f"http://127.0.0.1:{port}/v1/ready", timeout=10).json()["worker_pids"]
+        assert len(pids) == 2 and proc.pid not in pids
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+        _wait(lambda: all(_gone(p) for p in pids), "the workers to exit", 30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _ready(port: int) -> bool:
+    try:
+        return httpx.get(f"http://127.0.0.1:{port}/v1/ready", timeout=5).status_code == 200
+    except httpx.HTTPError:
+        return False
