@@ -5,7 +5,8 @@ Every server configuration runs in the same run, on the same store and requests:
 
 - ``process x2``: the default (one worker process per core on this 2-core machine);
 - ``thread x2``: the same pool with threads, for the choice between the two;
-- ``thread x1``: one query at a time, which is how the server ran before the pool (a lock).
+- ``thread x1``: one query at a time, which is how the server ran before the pool (a lock);
+- ``process x2, query.workers=1``: each query maps its k memories on one thread instead of 2.
 
 Then, on the default configuration:
 
@@ -292,8 +293,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="4 s per row instead of 15")
     ap.add_argument("--seconds", type=float, default=None, help="duration of each row")
     ap.add_argument("--clients", default="1,2,4,8")
-    ap.add_argument("--configs", default="process:2,thread:2,thread:1",
-                    help="server configurations EXECUTOR:WORKERS, the first is the headline")
+    ap.add_argument("--configs", default="process:2,process:2:query.workers=1,thread:2,thread:1",
+                    help="server configurations EXECUTOR:WORKERS[:STAGE.FIELD=VALUE...], the first is the headline")
     ap.add_argument("--commit-every-s", type=float, default=1.0)
     ap.add_argument("--name", default="api_load")
     args = ap.parse_args(argv)
@@ -307,9 +308,10 @@ def main(argv=None) -> int:
     deadline = 10.0
     configs = []
     for spec in args.configs.split(","):
-        executor, n = spec.split(":")
-        srv = Server(store, work, f"{executor}{n}", "--executor", executor, "--workers", n,
-                     "--deadline-s", str(deadline))
+        executor, n, *sets = spec.split(":")
+        flags = [f for kv in sets for f in ("--set", kv)]
+        srv = Server(store, work, f"{executor}{n}{'-' + '-'.join(sets) if sets else ''}", "--executor", executor,
+                     "--workers", n, "--deadline-s", str(deadline), *flags)
         try:
             run_phase(srv.base, reqs, int(n), 2.0)  # warm-up: every worker answers once
             rows = []
@@ -320,7 +322,7 @@ def main(argv=None) -> int:
         finally:
             srv.close()
         base = rows[0]["req_per_s"] or 1e-9
-        configs.append({"executor": executor, "workers": int(n), "startup_s": round(srv.startup_s, 2),
+        configs.append({"executor": executor, "workers": int(n), "set": sets, "startup_s": round(srv.startup_s, 2),
                         "deadline_s": deadline, "max_queue": 8, "rows": rows,
                         "scaling_vs_1_client": {r["clients"]: round(r["req_per_s"] / base, 3) for r in rows}})
 
@@ -360,7 +362,7 @@ def main(argv=None) -> int:
         stop.set()
         srv.close()
 
-    by = {f"{c['executor']}:{c['workers']}": c for c in configs}
+    by = {f"{c['executor']}:{c['workers']}": c for c in configs if not c["set"]}
     r1 = {r["clients"]: r for r in head["rows"]}
     top = r1[max(clients)]
     goals = {
@@ -416,7 +418,8 @@ def markdown(r) -> str:
 
     for c in r["configs"]:
         for x in c["rows"]:
-            lines.append(line(f"{c['executor']} x{c['workers']}", x, f"{c['scaling_vs_1_client'][x['clients']]:.2f}"))
+            name = f"{c['executor']} x{c['workers']}" + "".join(f", {kv}" for kv in c["set"])
+            lines.append(line(name, x, f"{c['scaling_vs_1_client'][x['clients']]:.2f}"))
     o, m, k = r["overload"], r["mixed"], r["commits"]
     lines.append(line(f"overload (queue {o['max_queue']}, deadline {o['deadline_s']:g} s)", o))
     lines.append(line(f"commits ({k['commits']} while serving)", k))
