@@ -68,10 +68,11 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/extraction.py --compare-previous
 	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors jsonl hoa --compare-previous --name extraction_seed1
 	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors builtin --name extraction_seed1_builtin
-	$(BIN)/python benchmarks/affordance.py
-	$(BIN)/python benchmarks/grasp.py --clips-per-category 3
-	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 1 --name grasp_seed1
-	$(BIN)/python benchmarks/grasp.py --name grasp_clips6
+	$(BIN)/python benchmarks/affordance.py --seed 1
+	$(BIN)/python benchmarks/affordance.py --seed 0
+	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 1
+	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 0 --name grasp_seed0
+	$(BIN)/python benchmarks/dift_cache.py
 	$(BIN)/python benchmarks/api_load.py
 	$(BIN)/python benchmarks/flows.py
 	$(BIN)/python benchmarks/long_recording.py

@@ -1,10 +1,13 @@
 """Affordance benchmark: SR / NSS / DTM of the weight-free defaults on synthetic data, with floors.
 
 Memory: synthetic egocentric clips of the seen categories (``--clips`` per category,
-jsonl detections, default encoder). Evaluation: synthetic AGD20K-layout scenes of
-the seen and unseen categories (``--scenes`` per category), default correspondence.
-Beside every figure, in the same run: the object-box centre and a seeded random
-point in the box. Writes ``benchmarks/results/affordance.json`` and ``.md``, and the
+default encoder), built twice from the same clips: with the built-in detector (the
+headline: no renderer input reaches the memory) and with the renderer's exact
+detections (``jsonl``; the row labelled ORACLE). Evaluation: synthetic AGD20K-layout
+scenes of the seen and unseen categories (``--scenes`` per category), default
+correspondence. Beside every figure, in the same run: the object-box centre and a
+seeded random point in the box. The headline seed is the held-out seed 1 (``make
+bench``); the defaults were tuned on seed 0. Writes ``benchmarks/results/affordance.json`` and ``.md``, and the
 full evaluation report (tables, plots, per-image metrics) in
 ``benchmarks/results/affordance/``.
 
@@ -32,6 +35,9 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", type=int, default=2, help="memory clips per seen category (>= 2)")
     ap.add_argument("--scenes", type=int, default=5, help="evaluation scenes per category (>= 5)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--detector", default="builtin", choices=["builtin", "jsonl", "hoa"],
+                    help="detector of the headline memory (default builtin; jsonl = the renderer's exact detections)")
+    ap.add_argument("--name", default=None, help="results name (default affordance, or affordance_seed<N>)")
     ap.add_argument("--work", default=str(HERE / "work" / "affordance"), help="scratch folder (git-ignored)")
     ap.add_argument("--out", default=str(HERE / "results"), help="results folder")
     ap.add_argument("--quick", action="store_true", help="a smoke run: 1 clip, 2 scenes per category")
@@ -63,9 +69,14 @@ def main(argv=None) -> int:
         generate_clips(clips, seen, args.clips, args.seed)
         timings["synth_clips_s"] = time.perf_counter() - t
         t = time.perf_counter()
-        summary = build([clips], store_root, labels="auto", detector="jsonl", encoder="default", progress=False)
+        summary = build([clips], store_root, labels="auto", detector=args.detector, encoder="default",
+                        progress=False)
         timings["build_s"] = time.perf_counter() - t
-        print(f"memory: {summary}")
+        print(f"memory ({args.detector}): {summary}")
+    oracle_root = work / "store_oracle"
+    if args.detector != "jsonl" and not (args.reuse and oracle_root.exists()):
+        summary = build([clips], oracle_root, labels="auto", detector="jsonl", encoder="default", progress=False)
+        print(f"memory (jsonl, oracle): {summary}")
     store = MemoryStore.open(store_root)
     t = time.perf_counter()
     scenes = work / "scenes"
@@ -84,6 +95,9 @@ def main(argv=None) -> int:
 
     paper_backend = DefaultBackend(DefaultConfig(variant_vote="points", similarity_of="points"))
     res_paper = evaluate(ds, AffordanceQuery(store, backend=paper_backend), EvalConfig(seed=args.seed, top_k=(5,)))
+    res_oracle = None
+    if oracle_root.exists() and args.detector != "jsonl":
+        res_oracle = evaluate(ds, AffordanceQuery(MemoryStore.open(oracle_root)), EvalConfig(seed=args.seed, top_k=(5,)))
     out = Path(args.out)
     report_dir = out / "affordance"
     write_report(res, ds, report_dir, title="Affordance benchmark (synthetic, weight-free defaults)")
@@ -113,6 +127,7 @@ def main(argv=None) -> int:
         "benchmark": "affordance",
         "machine": {"python": platform.python_version(), "platform": platform.platform(), "cpu": platform.processor()},
         "params": {"clips_per_category": args.clips, "scenes_per_category": args.scenes, "seed": args.seed,
+                   "memory_detector": args.detector,
                    "seen_categories": seen, "unseen_categories": unseen},
         "memory": {"records": store.count(), "categories": store.categories()},
         "encoder_id": res["encoder_id"],
@@ -128,6 +143,13 @@ def main(argv=None) -> int:
                            "nss": res_paper["summary"][g][res_paper["main_method"]]["nss"],
                            "dtm": res_paper["summary"][g][res_paper["main_method"]]["dtm"]}
                        for g in ("seen", "unseen", "overall")} | {"backend_id": res_paper["backend_id"]},
+        "oracle_detections": None if res_oracle is None else (
+            {g: {"n": res_oracle["summary"][g][res_oracle["main_method"]]["n"],
+                 "sr": res_oracle["summary"][g][res_oracle["main_method"]]["sr"],
+                 "nss": res_oracle["summary"][g][res_oracle["main_method"]]["nss"],
+                 "dtm": res_oracle["summary"][g][res_oracle["main_method"]]["dtm"]}
+             for g in ("seen", "unseen", "overall")}
+            | {"records": MemoryStore.open(oracle_root).count(), "detector": "jsonl (renderer-exact)"}),
         "top_k": {str(k): {g: fig(g, f"robo-abc k={k}") for g in ("seen", "unseen", "overall")}
                   for k in res["config"]["top_k"]},
         "per_category": {c: {"seen": d["seen"], "sr": d[main_m]["sr"], "centre_sr": d[CENTRE]["sr"]}
@@ -156,7 +178,7 @@ def main(argv=None) -> int:
         "unseen_vs_centre": ratio["unseen"] >= GOALS["floor_ratio"],
         "query_p50": lat["total"]["p50_s"] <= GOALS["query_p50_s"],
     }
-    name = "affordance" + ("_quick" if args.quick else "")
+    name = args.name or ("affordance" + (f"_seed{args.seed}" if args.seed != 1 else "") + ("_quick" if args.quick else ""))
     from support.common import provenance
 
     result = {**provenance(args.seed), **result}
@@ -171,8 +193,11 @@ def markdown(r: dict) -> str:
     rows = [
         "# Affordance benchmark (synthetic data, weight-free defaults)",
         "",
+        f"Seed {r['params']['seed']} ({'held out' if r['params']['seed'] == 1 else 'tuning'}); commit "
+        f"`{r.get('commit', '?')}`.",
+        "",
         f"Memory: {r['memory']['records']} records from {r['params']['clips_per_category']} synthetic clip(s) "
-        f"per seen category; evaluation: {r['n_images']} synthetic AGD20K-layout scenes "
+        f"per seen category, detector `{r['params'].get('memory_detector', 'jsonl')}`; evaluation: {r['n_images']} synthetic AGD20K-layout scenes "
         f"({r['params']['scenes_per_category']} per category). Encoder `{r['encoder_id']}`, correspondence "
         f"`{r['backend_id']}`. Floors computed in the same run.",
         "",
@@ -182,6 +207,9 @@ def markdown(r: dict) -> str:
     rows_in = [(r["method"], r)]
     if "paper_vote" in r:
         rows_in.append((f"{r['method']}, paper's vote (`{r['paper_vote']['backend_id']}`)", r["paper_vote"]))
+    if r.get("oracle_detections"):
+        rows_in.append((f"{r['method']}, ORACLE memory (renderer-exact detections, "
+                        f"{r['oracle_detections']['records']} records)", r["oracle_detections"]))
     for label, d in (*rows_in, ("box centre", r["floors"]["box_centre"]),
                      ("random in box", r["floors"]["random_in_box"])):
         rows.append(f"| {label} | {f(d['seen']['sr'])} | {f(d['seen']['nss'])} | {f(d['seen']['dtm'])} | "

@@ -1,9 +1,18 @@
 """Closed-loop grasp benchmark: memory from synthetic clips of the seen categories, then
 query -> grasp -> simulated Franka on synthetic robot-view scenes of every category.
 
-Two point sources on the same scenes, so the loss from the query is visible:
-- ``query``: Robo-ABC's contact point from the affordance memory (weight-free defaults);
-- ``ground_truth``: the affordance mask's centroid (snapped onto the mask), the baseline.
+Rows on the same scenes, so each loss is visible:
+- ``query`` (the headline): Robo-ABC's contact point from a memory built with the
+  built-in detector, object points from the query box only (no renderer mask);
+- ``query_oracle_detections``: the same, memory built from the renderer's exact
+  detections (HOA pickles) - ORACLE;
+- ``query_object_mask``: the headline memory, object points from the renderer's
+  object mask - ORACLE;
+- ``ground_truth``: the affordance mask's centroid (snapped onto the mask), box only,
+  the baseline; ``ground_truth_object_mask`` the same with the renderer's mask.
+
+The headline seed is the held-out seed 1 (``make bench``); the grasp defaults were
+tuned on seed 0.
 
 Writes ``benchmarks/results/grasp.json`` and ``grasp.md``: lift_success and affordance_hit
 (overall, seen, unseen, per category) for both sources, and latency p50/p95 of the whole
@@ -82,16 +91,18 @@ def main(argv=None) -> int:
     per = args.per_category or (2 if args.quick else 5)
     clips_per = args.clips_per_category or (3 if args.quick else 6)
     cats = args.categories.split(",") if args.categories else list(ALL_CATEGORIES)
-    work = Path(args.work) / ("quick" if args.quick else "full")
+    # one folder per seed and memory size: a run never reuses another seed's clips, memory or scenes
+    work = Path(args.work) / f"{'quick' if args.quick else 'full'}_seed{args.seed}_clips{clips_per}"
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
 
-    store_dir = work / "store"
-    if not (store_dir / "meta" / "info.json").exists():
-        con.print(f"[bold]memory[/]: {clips_per} clips x {len(SEEN_CATEGORIES)} seen categories")
-        if not (work / "clips" / "index.json").exists():
-            generate_clips(work / "clips", list(SEEN_CATEGORIES), clips_per, args.seed, formats=("mp4",))
-        build([work / "clips"], store_dir, labels="auto", detector="hoa", progress=False)
+    store_dir, oracle_dir = work / "store", work / "store_oracle"
+    if not (work / "clips" / "index.json").exists():
+        generate_clips(work / "clips", list(SEEN_CATEGORIES), clips_per, args.seed, formats=("mp4",))
+    for d, det in ((store_dir, "builtin"), (oracle_dir, "hoa")):
+        if not (d / "meta" / "info.json").exists():
+            con.print(f"[bold]memory[/] ({det}): {clips_per} clips x {len(SEEN_CATEGORIES)} seen categories")
+            build([work / "clips"], d, labels="auto", detector=det, progress=False)
     store = MemoryStore.open(store_dir, readonly=True)
     con.print(f"store: {store.count()} memories in {len(store.categories())} categories")
     scenes_dir = work / "scenes"
@@ -115,12 +126,12 @@ def main(argv=None) -> int:
     t_setup = time.perf_counter() - t0
 
     seen_cats = set(store.categories())
-    rows = {"query": [], "ground_truth": []}
+    rows = {v: [] for v in VARIANTS}
     vids = work / "videos"
     vids.mkdir(exist_ok=True)
     # videos for the first scene of the first ``--videos`` categories, final frames for all
     firsts = [sd for sd in scenes if sd.name.endswith("_s000")][: args.videos]
-    jobs = [(str(store_dir), str(sd), str(vids), sd in firsts) for sd in scenes]
+    jobs = [(str(store_dir), str(oracle_dir), str(sd), str(vids), sd in firsts) for sd in scenes]
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     backend_id = "default"
@@ -130,10 +141,10 @@ def main(argv=None) -> int:
     with ctx.Pool(max(args.workers, 1)) as pool:
         for i, (pair, bid) in enumerate(pool.imap(_run_scene, jobs)):
             backend_id = bid
-            for src in ("query", "ground_truth"):
-                rows[src].append(pair[src])
+            for v in VARIANTS:
+                rows[v].append(pair[v])
             q, g = pair["query"], pair["ground_truth"]
-            con.print(f"[{i + 1}/{len(scenes)}] {Path(jobs[i][1]).name}: query lift={q['lift_success']} "
+            con.print(f"[{i + 1}/{len(scenes)}] {Path(jobs[i][2]).name}: query lift={q['lift_success']} "
                       f"hit={q['affordance_hit']} | gt lift={g['lift_success']} hit={g['affordance_hit']}  "
                       f"{q.get('reason') or ''}")
             if (i + 1) % 5 == 0 or i + 1 == len(scenes):
@@ -147,31 +158,49 @@ def main(argv=None) -> int:
     return 0
 
 
-_PIPE = None
+# variant -> (memory: "builtin" | "oracle", object points from the renderer's mask, point source)
+VARIANTS = {
+    "query": ("builtin", False, "query"),
+    "query_oracle_detections": ("oracle", False, "query"),
+    "query_object_mask": ("builtin", True, "query"),
+    "query_paper_choice": ("builtin", False, "query"),  # the paper's grasp choice: plain nearest feasible to p*
+    "ground_truth": ("builtin", False, "ground_truth"),
+    "ground_truth_object_mask": ("builtin", True, "ground_truth"),
+}
+_PIPES: dict = {}
 
 
 def _run_scene(job):
-    """One scene, both point sources (in a worker process; one pipeline per worker)."""
-    global _PIPE
+    """One scene, every variant (in a worker process; one pipeline per memory and mask setting)."""
+    from dataclasses import replace
+
     from abc_memory.store import MemoryStore
     from runtime.grasp.pipeline import PipelineConfig, ScenePipeline
 
-    store_dir, sd, vids, with_video = job
+    store_dir, oracle_dir, sd, vids, with_video = job
     sd = Path(sd)
-    if _PIPE is None:
-        _PIPE = ScenePipeline(MemoryStore.open(store_dir, readonly=True), PipelineConfig())
-    pair = {}
-    for src in ("query", "ground_truth"):
-        video = Path(vids) / f"{sd.name}_{src}.mp4" if with_video else None
-        frame = Path(vids) / f"{sd.name}_{src}.png"
+    out = {}
+    for name, (memory, use_mask, src) in VARIANTS.items():
+        paper = name == "query_paper_choice"
+        key = (memory, use_mask, paper)
+        if key not in _PIPES:
+            root = store_dir if memory == "builtin" else oracle_dir
+            cfg = PipelineConfig(use_object_mask=use_mask)
+            if paper:  # no part-first ordering, no score weight: argmin ||t(g) - p*|| over the feasible
+                cfg = replace(cfg, use_part=False, grasp=replace(cfg.grasp, select=replace(cfg.grasp.select,
+                                                                                          score_weight=0.0)))
+            _PIPES[key] = ScenePipeline(MemoryStore.open(root, readonly=True), cfg)
+        pipe = _PIPES[key]
+        video = Path(vids) / f"{sd.name}_{name}.mp4" if with_video and name in ("query", "ground_truth") else None
+        frame = Path(vids) / f"{sd.name}_{name}.png" if name in ("query", "ground_truth") else None
         try:
-            d = _PIPE.run(sd, video_path=video, frame_path=frame, point_source=src).to_json()
+            d = pipe.run(sd, video_path=video, frame_path=frame, point_source=src).to_json()
         except Exception as exc:  # a benchmark records failures instead of stopping
             d = {"scene": str(sd), "category": sd.parent.name, "lift_success": False, "affordance_hit": False,
                  "grasp": None, "timings_s": {}, "reason": f"{type(exc).__name__}: {exc}", "seen": None}
         d.pop("answer", None)
-        pair[src] = d
-    return pair, str(getattr(_PIPE.query.backend, "id", "default"))
+        out[name] = d
+    return out, str(getattr(_PIPES[("builtin", False, False)].query.backend, "id", "default"))
 
 
 def _commit() -> str:
@@ -181,6 +210,8 @@ def _commit() -> str:
 
 
 def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup) -> dict:
+    from abc_memory.store import MemoryStore
+
     res = {
         "benchmark": "grasp",
         "commit": _commit(),
@@ -188,12 +219,17 @@ def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_fail
         "seed": int(args.seed),
         "scenes_per_category": per,
         "memory": {"clips_per_category": clips_per, "records": store.count(), "categories": store.categories(),
-                   "encoder_id": store.info.encoder_id},
+                   "encoder_id": store.info.encoder_id, "detector": "builtin",
+                   "oracle_records": MemoryStore.open(Path(args.work) / f"{'quick' if args.quick else 'full'}"
+                                                      f"_seed{args.seed}_clips{clips_per}" / "store_oracle",
+                                                      readonly=True).count()},
+        "object_points": "query box minus the table (no renderer mask) unless the row says object_mask",
         "backends": {"encoder": store.info.encoder_id, "correspondence": backend_id,
                      "grasp_candidates": "built-in antipodal sampler", "simulator": "pybullet DIRECT, Franka Panda"},
         "seen_categories": sorted(seen_cats),
         "query": summarise(rows["query"], seen_cats),
         "ground_truth_baseline": summarise(rows["ground_truth"], seen_cats),
+        "oracle_rows": {v: summarise(rows[v], seen_cats) for v in VARIANTS if v not in ("query", "ground_truth")},
         "latency_s": latency(rows["query"]),
         "latency_ground_truth_s": latency(rows["ground_truth"]),
         "goals": {"lift_success_overall": 0.85, "affordance_hit_seen": 0.70, "affordance_hit_unseen": 0.50,
@@ -210,6 +246,14 @@ def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_fail
     return res
 
 
+_ORACLE_LABELS = {
+    "query_oracle_detections": "query, ORACLE memory (renderer-exact detections)",
+    "query_object_mask": "query, ORACLE object mask (renderer)",
+    "query_paper_choice": "query, the paper's grasp choice (nearest feasible to p*, no part, no score)",
+    "ground_truth_object_mask": "ground truth point, ORACLE object mask",
+}
+
+
 def markdown(r: dict) -> str:
     q, b, lat = r["query"], r["ground_truth_baseline"], r["latency_s"]
 
@@ -218,6 +262,8 @@ def markdown(r: dict) -> str:
 
     lines = [
         f"# Grasp benchmark{' (quick)' if r['quick'] else ''}",
+        "",
+        f"Seed {r.get('seed', 0)} ({'held out' if r.get('seed') == 1 else 'tuning'}); commit `{r.get('commit')}`.",
         "",
         f"{r['query']['scenes']} synthetic scenes ({r['scenes_per_category']} per category, seed "
         f"{r.get('seed', 0)}); memory of "
@@ -234,6 +280,18 @@ def markdown(r: dict) -> str:
         f"| affordance hit, seen | {f(q['affordance_hit']['seen'])} | {f(b['affordance_hit']['seen'])} | >= 0.70 |",
         f"| affordance hit, unseen | {f(q['affordance_hit']['unseen'])} | {f(b['affordance_hit']['unseen'])} | >= 0.50 |",
         f"| no feasible grasp (scenes) | {q['no_grasp']} | {b['no_grasp']} | |",
+        "",
+        "Query: memory built with the built-in detector, object points from the query box only. Beside it, "
+        "labelled, the rows with ORACLE inputs (same scenes, same run):",
+        "",
+        "| row | lift overall | lift seen | lift unseen | hit seen | hit unseen | no grasp |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        *[f"| {name} | {f(v['lift_success']['overall'])} | {f(v['lift_success']['seen'])} | "
+          f"{f(v['lift_success']['unseen'])} | {f(v['affordance_hit']['seen'])} | {f(v['affordance_hit']['unseen'])} | "
+          f"{v['no_grasp']} |"
+          for name, v in (("query (headline)", q), *((_ORACLE_LABELS.get(k, k), v)
+                                                     for k, v in r.get("oracle_rows", {}).items()),
+                          ("ground truth point, box only", b))],
         "",
         "Per category (lift / hit; query vs ground truth):",
         "",

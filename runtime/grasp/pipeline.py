@@ -36,7 +36,8 @@ class PipelineConfig:
     sim: SimConfig = SimConfig()
     point_source: str = "query"  # "query" (Robo-ABC) or "ground_truth" (affordance-mask centroid)
     use_category: bool = True  # pass the scene's category label to the query (seen vs unseen is the store's call)
-    use_object_mask: bool = True  # object points from the mask (else from the box minus the table)
+    # object points from the box minus the table, as a robot has them; True takes the renderer's object mask (ORACLE)
+    use_object_mask: bool = False
     use_part: bool = True  # give the RGB image to the planner: grasps on the local part around p* first
     k: int | None = None  # memories retrieved; None = the query's default (5)
     frame_size: tuple[int, int] = (640, 480)
