@@ -99,7 +99,8 @@ def main(argv=None) -> int:
     if oracle_root.exists() and args.detector != "jsonl":
         res_oracle = evaluate(ds, AffordanceQuery(MemoryStore.open(oracle_root)), EvalConfig(seed=args.seed, top_k=(5,)))
     out = Path(args.out)
-    report_dir = out / "affordance"
+    name = args.name or ("affordance" + (f"_seed{args.seed}" if args.seed != 1 else "") + ("_quick" if args.quick else ""))
+    report_dir = out / name  # one report folder per results name: seeds do not overwrite each other
     write_report(res, ds, report_dir, title="Affordance benchmark (synthetic, weight-free defaults)")
 
     # one query picture per category (the first scene of each), to look at
@@ -167,6 +168,7 @@ def main(argv=None) -> int:
         "n_images": res["n_images"],
         "n_skipped": res["n_skipped"],
         "goals": GOALS,
+        "report_dir": name,
     }
     cen = result["floors"]["box_centre"]
     ratio = {g: (result[g]["sr"] / cen[g]["sr"] if cen[g]["sr"] else float("inf")) for g in ("seen", "unseen")}
@@ -178,7 +180,6 @@ def main(argv=None) -> int:
         "unseen_vs_centre": ratio["unseen"] >= GOALS["floor_ratio"],
         "query_p50": lat["total"]["p50_s"] <= GOALS["query_p50_s"],
     }
-    name = args.name or ("affordance" + (f"_seed{args.seed}" if args.seed != 1 else "") + ("_quick" if args.quick else ""))
     from support.common import provenance
 
     result = {**provenance(args.seed), **result}
@@ -241,8 +242,9 @@ def markdown(r: dict) -> str:
         rows.append(f"- {g}: chosen {f(d['sr_chosen'])}, best retrieved {f(d['sr_any_retrieved'])}, "
                     f"mean retrieved {f(d['sr_mean_retrieved'])}, first {f(d['sr_first_retrieved'])}, "
                     f"own category {f(d['chosen_same_category'])}")
-    rows += ["", "Full report with per-category tables and plots: [affordance/report.md](affordance/report.md); "
-             "one query picture per category in `affordance/queries/`.", ""]
+    rep = r.get("report_dir", "affordance")
+    rows += ["", f"Full report with per-category tables and plots: [{rep}/report.md]({rep}/report.md); "
+             f"one query picture per category in `{rep}/queries/`.", ""]
     return "\n".join(rows)
 
 
