@@ -17,6 +17,12 @@ class ApiConfig:
     # Queries in parallel; 0: one per CPU core. Each worker holds its own copy of the embeddings.
     workers: int = 0
     executor: str = "process"  # "process" or "thread" (see runtime/api/workers.py for why processes)
+    # Threads of OpenCV / BLAS / torch inside each worker process; 0: cores / workers (at least 1), so that
+    # N workers do not each spread over every core and fight (one query is a little slower, N run side by side)
+    worker_threads: int = 0
+    # Worker processes run this much nicer than the server process, whose event loop answers health
+    # checks and 503s and keeps the deadlines while the workers compute
+    worker_nice: int = 5
     max_queue: int = 8  # requests waiting beyond the running ones; past that: 503 + Retry-After
     deadline_s: float = 10.0  # a request not answered this long after it arrived gets 503 + Retry-After
     deadline_margin_s: float = 0.15  # a 503 leaves this long before the deadline, to reach the client in time
@@ -25,8 +31,8 @@ class ApiConfig:
     def __post_init__(self):
         if self.executor not in ("process", "thread"):
             raise ValueError(f"serve.executor must be 'process' or 'thread', got {self.executor!r}")
-        if self.workers < 0 or self.max_queue < 0:
-            raise ValueError("serve.workers and serve.max_queue must be >= 0")
+        if self.workers < 0 or self.max_queue < 0 or self.worker_threads < 0 or not 0 <= self.worker_nice <= 19:
+            raise ValueError("serve.workers, max_queue and worker_threads must be >= 0, worker_nice 0-19")
         if not self.deadline_s > 0:
             raise ValueError(f"serve.deadline_s must be > 0, got {self.deadline_s}")
 
@@ -34,3 +40,8 @@ class ApiConfig:
         import os
 
         return self.workers or max(1, os.cpu_count() or 1)
+
+    def n_worker_threads(self) -> int:
+        import os
+
+        return self.worker_threads or max(1, (os.cpu_count() or 1) // self.n_workers())

@@ -116,7 +116,10 @@ class Worker:
                 q.encoder.encode([np.zeros((32, 32, 3), np.uint8)])
                 store.retrieve(np.ones(store.info.embedding_dim, np.float32), k=1, encoder_id=q.encoder.id)
         time.sleep(0.2)  # hold this worker a moment, so each warm-up lands on another one
-        return {"pid": os.getpid(), "thread": threading.get_ident(), "memories": n}
+        import cv2
+
+        return {"pid": os.getpid(), "thread": threading.get_ident(), "memories": n,
+                "cv2_threads": cv2.getNumThreads(), "nice": os.nice(0)}
 
     def affordance(self, rgb, box, mask, category, k, return_map: bool = False) -> dict:
         q = self._need_query()
@@ -178,9 +181,25 @@ def _init_spec(spec: QuerySpec) -> None:
     _LOCAL.worker = spec.open_worker()
 
 
-def _init_process(spec: QuerySpec) -> None:
-    """A worker process: open the query, and exit when the server process is gone (even SIGKILLed),
-    so no worker outlives its server."""
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _init_process(spec: QuerySpec, threads: int = 0, nice: int = 0) -> None:
+    """A worker process: ``threads`` for OpenCV and torch (BLAS reads them from the environment the
+    server set before spawning), ``nice`` below the server, open the query, and exit when the server
+    process is gone (even SIGKILLed), so no worker outlives its server."""
+    if threads:
+        import cv2
+
+        cv2.setNumThreads(threads)
+        try:
+            import torch
+
+            torch.set_num_threads(threads)
+        except ImportError:
+            pass
+    if nice:
+        os.nice(nice)
     parent = os.getppid()
 
     def watch():
@@ -232,9 +251,12 @@ class QueryPool:
         if self.kind == "process":
             import multiprocessing as mp
 
+            threads = self.config.n_worker_threads()
+            for var in THREAD_ENV:  # read by BLAS when a spawned worker imports numpy
+                os.environ[var] = str(threads)
             # spawn: the server process has threads (uvicorn, DuckDB); forking them is unsafe
-            return ProcessPoolExecutor(self.n, mp_context=mp.get_context("spawn"),
-                                       initializer=_init_process, initargs=(self.spec,))
+            return ProcessPoolExecutor(self.n, mp_context=mp.get_context("spawn"), initializer=_init_process,
+                                       initargs=(self.spec, threads, self.config.worker_nice))
         return ThreadPoolExecutor(self.n, thread_name_prefix="query", initializer=_init_spec, initargs=(self.spec,))
 
     def start(self) -> None:

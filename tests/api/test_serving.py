@@ -184,8 +184,14 @@ def test_process_workers_answer_as_threads_do_and_see_new_commits(tmp_path, tool
             _wait(lambda: c.get("/v1/ready").status_code == 200, f"the {executor} workers to be ready", 120)
             ready = c.get("/v1/ready").json()
             assert ready["workers"] == 2 and ready["executor"] == executor and ready["memories"] == 2
-            pids = {s["pid"] for s in app.state.service.pool.workers_seen}
+            seen = app.state.service.pool.workers_seen
+            pids = {s["pid"] for s in seen}
             assert len(pids) == (2 if executor == "process" else 1)
+            if executor == "process":  # each worker keeps to its share of the cores, below the server
+                import os
+
+                share = max(1, (os.cpu_count() or 1) // 2)
+                assert all(s["cv2_threads"] == share and s["nice"] >= 5 for s in seen), seen
             r = c.post("/v1/affordance", json=body)
             assert r.status_code == 200, r.text
             answers[executor] = {k: r.json()[k] for k in ("point", "chosen_id", "similarity", "memories")}
