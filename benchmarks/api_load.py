@@ -6,7 +6,8 @@ Every server configuration runs in the same run, on the same store and requests:
 - ``process x2``: the default (one worker process per core on this 2-core machine);
 - ``thread x2``: the same pool with threads, for the choice between the two;
 - ``thread x1``: one query at a time, which is how the server ran before the pool (a lock);
-- ``process x2, query.workers=1``: each query maps its k memories on one thread instead of 2.
+- ``process x2, query.workers=2``: each query maps its k memories on 2 threads (the query's own
+  default) instead of the server's 1.
 
 Then, on the default configuration:
 
@@ -293,7 +294,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="4 s per row instead of 15")
     ap.add_argument("--seconds", type=float, default=None, help="duration of each row")
     ap.add_argument("--clients", default="1,2,4,8")
-    ap.add_argument("--configs", default="process:2,process:2:query.workers=1,thread:2,thread:1",
+    ap.add_argument("--configs", default="process:2,process:2:query.workers=2,thread:2,thread:1",
                     help="server configurations EXECUTOR:WORKERS[:STAGE.FIELD=VALUE...], the first is the headline")
     ap.add_argument("--commit-every-s", type=float, default=1.0)
     ap.add_argument("--name", default="api_load")

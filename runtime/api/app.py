@@ -33,7 +33,7 @@ from abc_memory import __version__
 from runtime.api.browser import router as browser_router
 from runtime.api.config import ApiConfig
 from runtime.api.errors import install_error_handlers
-from runtime.api.limits import BodyLimit, StampArrival
+from runtime.api.limits import BodyLimit, EarlyBusy, StampArrival
 from runtime.api.routes import router
 from runtime.api.service import GraspService
 from runtime.api.workers import QuerySpec
@@ -51,7 +51,10 @@ def create_app(store=None, query=None, planner=None, config: ApiConfig = ApiConf
     requires (see :mod:`runtime.api.auth`); None: no access control.
     """
     if spec is None and query is None and planner is None and store is not None:
-        spec = QuerySpec(str(store.root), check_ik=config.check_ik)
+        from runtime.query import QueryConfig
+
+        spec = QuerySpec(str(store.root), query_config=QueryConfig(workers=config.query_threads),
+                         check_ik=config.check_ik)
     service = GraspService(store, query, planner, config, spec=spec)
 
     @asynccontextmanager
@@ -73,6 +76,7 @@ def create_app(store=None, query=None, planner=None, config: ApiConfig = ApiConf
     app.state.token = token
     install_error_handlers(app)
     app.add_middleware(BodyLimit, max_bytes=config.max_request_bytes)
+    app.add_middleware(EarlyBusy, pool=service.pool)
     if config.cors_origins:
         from fastapi.middleware.cors import CORSMiddleware
 

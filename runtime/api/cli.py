@@ -92,12 +92,26 @@ def _run(args: argparse.Namespace) -> int:
 def serve_spec(args, cfg):
     """The query every worker opens: the store, backend and configs the options name."""
     from runtime.api.workers import QuerySpec
-    from runtime.query_cli import query_config, stage_config
+    from runtime.query_cli import stage_config
 
     backend = getattr(args, "backend", "default")
     return QuerySpec(
         store_root=str(args.store), backend=backend, dift_path=getattr(args, "dift_path", None),
-        encoder_path=getattr(args, "encoder_path", None), query_config=query_config(args),
+        encoder_path=getattr(args, "encoder_path", None), query_config=_server_query_config(args, cfg),
         backend_config=stage_config(args, "dift" if backend == "dift" else "correspondence"),
         check_ik=cfg.check_ik,
     )
+
+
+def _server_query_config(args, cfg):
+    """``[query]`` as given, but mapping the k memories on ``serve.query_threads`` threads unless
+    ``query.workers`` was set: the pool already runs queries side by side."""
+    from dataclasses import replace
+
+    from abc_memory.config import given_fields
+    from runtime.query_cli import query_config
+
+    q = query_config(args)
+    if "workers" in given_fields(args, "query"):
+        return q
+    return replace(q, workers=cfg.query_threads)

@@ -20,6 +20,9 @@ class ApiConfig:
     # Threads of OpenCV / BLAS / torch inside each worker process; 0: cores / workers (at least 1), so that
     # N workers do not each spread over every core and fight (one query is a little slower, N run side by side)
     worker_threads: int = 0
+    # query.workers inside a server worker: threads one query maps its k memories with. 1: the pool runs
+    # queries side by side instead (2 clients 2.06x one client, against 1.28x with 2; benchmarks/api_load.py)
+    query_threads: int = 1
     # Worker processes run this much nicer than the server process, whose event loop answers health
     # checks and 503s and keeps the deadlines while the workers compute
     worker_nice: int = 5
@@ -31,7 +34,8 @@ class ApiConfig:
     def __post_init__(self):
         if self.executor not in ("process", "thread"):
             raise ValueError(f"serve.executor must be 'process' or 'thread', got {self.executor!r}")
-        if self.workers < 0 or self.max_queue < 0 or self.worker_threads < 0 or not 0 <= self.worker_nice <= 19:
+        if self.workers < 0 or self.max_queue < 0 or self.worker_threads < 0 or self.query_threads < 1 \
+                or not 0 <= self.worker_nice <= 19:
             raise ValueError("serve.workers, max_queue and worker_threads must be >= 0, worker_nice 0-19")
         if not self.deadline_s > 0:
             raise ValueError(f"serve.deadline_s must be > 0, got {self.deadline_s}")

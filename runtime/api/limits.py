@@ -71,8 +71,26 @@ class BodyLimit:
                 await _send_json(send, 413, "request_too_large", f"request body exceeds the limit of {self.max_bytes} bytes")
 
 
-async def _send_json(send, status, code, message):
+async def _send_json(send, status, code, message, headers=()):
     body = json.dumps({"error": {"code": code, "message": message}}).encode()
     await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                            *headers]})
     await send({"type": "http.response.body", "body": body})
+
+
+class EarlyBusy:
+    """Refuse a query with 503 + Retry-After before its body is read when the worker pool is full:
+    a busy server spends nothing on requests it will not run (the route's admission still decides)."""
+
+    def __init__(self, app, pool, paths=("/v1/affordance", "/v1/grasp")):
+        self.app, self.pool, self.paths = app, pool, set(paths)
+
+    async def __call__(self, scope, receive, send):
+        if scope["type"] == "http" and scope.get("method") == "POST" and scope.get("path") in self.paths \
+                and self.pool.pending >= self.pool.capacity:
+            self.pool.counts["busy"] += 1
+            return await _send_json(send, 503, "busy", f"the server is busy ({self.pool.pending} requests in flight "
+                                    f"for {self.pool.n} worker(s)); retry later",
+                                    headers=[(b"retry-after", self.pool.retry_after().encode())])
+        return await self.app(scope, receive, send)
