@@ -239,7 +239,6 @@ class QueryPool:
         self.counts = {"admitted": 0, "busy": 0, "deadline": 0, "worker_lost": 0}
         self._service_s = 0.5  # running mean of a request's time in a worker, for Retry-After
         self._executor: Executor | None = None
-        self._warm: list = []
         self.ready = False
         self.error: str | None = None
         self.workers_seen: list[dict] = []
@@ -263,19 +262,33 @@ class QueryPool:
         """Start the workers and warm each (memory loaded, encoder ready); :attr:`ready` turns true after."""
         self._executor = self._make_executor()
         self.ready, self.error, self.workers_seen = False, None, []
-        self._warm = [self._executor.submit(_run, "warm", ()) for _ in range(self.n)]
-        threading.Thread(target=self._await_warm, args=(self._warm,), daemon=True, name="warm-up").start()
+        threading.Thread(target=self._await_warm, args=(self._executor,), daemon=True, name="warm-up").start()
 
-    def _await_warm(self, futs) -> None:
-        seen = []
-        for f in futs:
+    def _await_warm(self, executor: Executor, limit_s: float = 300.0) -> None:
+        """Warm until every worker has answered once. A pool hands a task to whichever worker is free,
+        and spawned processes start at different speeds, so one round of ``n`` warm-ups can all land on
+        the fastest worker: send rounds until ``n`` distinct workers have warmed (or ``limit_s``)."""
+        seen: dict[tuple, dict] = {}
+        t_end = time.monotonic() + limit_s
+        while len(seen) < self.n:
+            if self._executor is not executor:  # closed or restarted meanwhile
+                return
             try:
-                seen.append(f.result())
+                futs = [executor.submit(_run, "warm", ()) for _ in range(self.n - len(seen))]
+                for f in futs:
+                    info = f.result()
+                    seen.setdefault((info["pid"], info["thread"]), info)
             except Exception as exc:  # noqa: BLE001 - reported by /v1/ready and the log
+                if self._executor is not executor:
+                    return
                 self.error = f"{type(exc).__name__}: {exc}"
                 log.error("a query worker failed to start: %s", self.error)
                 return
-        self.workers_seen = seen
+            if time.monotonic() > t_end:
+                log.warning("only %d of %d query workers took a warm-up in %.0f s; serving anyway",
+                            len(seen), self.n, limit_s)
+                break
+        self.workers_seen = list(seen.values())
         self.ready = True
 
     def close(self, grace_s: float = 5.0) -> None:

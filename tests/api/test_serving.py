@@ -205,6 +205,28 @@ def test_process_workers_answer_as_threads_do_and_see_new_commits(tmp_path, tool
     assert answers["thread"] == answers["process"]
 
 
+def test_ready_waits_until_every_worker_has_warmed():
+    """Spawned workers start at different speeds, so a first round of warm-ups can all land on the
+    fastest one; the pool must keep warming until each worker has answered before it says ready."""
+    from concurrent.futures import Future
+
+    from runtime.api.workers import QueryPool
+
+    answers = iter([{"pid": 1, "thread": 1}, {"pid": 1, "thread": 1}, {"pid": 1, "thread": 1}, {"pid": 2, "thread": 1}])
+
+    class OneFastWorker:  # hands out the answers above, in order, whatever is asked
+        def submit(self, fn, *args):
+            f = Future()
+            f.set_result(next(answers))
+            return f
+
+    pool = QueryPool(ApiConfig(workers=2, executor="process"), spec=object())
+    pool._executor = ex = OneFastWorker()
+    pool._await_warm(ex)
+    assert pool.ready and pool.error is None
+    assert sorted(s["pid"] for s in pool.workers_seen) == [1, 2]
+
+
 def test_similarity_map_on_request(store_dir, tool_scene):
     store = MemoryStore.open(store_dir, readonly=True)
     with TestClient(create_app(store, config=ApiConfig(workers=1, executor="thread"))) as c:
