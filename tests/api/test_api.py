@@ -11,13 +11,14 @@ from fastapi.testclient import TestClient
 from abc_memory.store import MemoryStore
 from runtime.api.app import ApiConfig, create_app
 from runtime.grasp.candidates import Grasp, to_graspnet
-from tests.support.api_helpers import b64_npy, b64_png, crop_record, handle_points
+from tests.support.api_helpers import TEST_DEADLINE_S, b64_npy, b64_png, crop_record, handle_points
 
 
 @pytest.fixture(scope="module")
 def client(store_dir):
     store = MemoryStore.open(store_dir, readonly=True)
-    with TestClient(create_app(store, config=ApiConfig(max_request_bytes=6 * 1024 * 1024, max_image_side=1024))) as c:
+    with TestClient(create_app(store, config=ApiConfig(max_request_bytes=6 * 1024 * 1024, max_image_side=1024,
+                                                           deadline_s=TEST_DEADLINE_S))) as c:
         yield c
 
 
@@ -155,7 +156,7 @@ def test_store_growth_is_seen_while_serving(tmp_path, tool_scene):
     root = tmp_path / "s"
     w = MemoryStore.create(root, encoder_id=enc.id, embedding_dim=enc.dim)
     w.append([crop_record(enc, tool_scene.rgb, tool_scene.box, handle_points(tool_scene), "hammer", "a")])
-    with TestClient(create_app(MemoryStore.open(root, readonly=True))) as c:
+    with TestClient(create_app(MemoryStore.open(root, readonly=True), config=ApiConfig(deadline_s=TEST_DEADLINE_S))) as c:
         assert c.get("/v1/memory/stats").json()["records"] == 1
         w.append([crop_record(enc, tool_scene.rgb, tool_scene.box, handle_points(tool_scene, seed=3), "knife", "b")])
         st = c.get("/v1/memory/stats").json()
@@ -172,7 +173,7 @@ def test_unexpected_errors_are_500_json_without_traceback(tool_scene):
         def query(self, *a, **kw):
             raise RuntimeError("boom in the backend")
 
-    with TestClient(create_app(query=Broken()), raise_server_exceptions=False) as c:
+    with TestClient(create_app(query=Broken(), config=ApiConfig(deadline_s=TEST_DEADLINE_S)), raise_server_exceptions=False) as c:
         r = c.post("/v1/affordance", json={"image": b64_png(tool_scene.rgb), "box": tool_scene.box})
         err(r, 500, "internal_error")
         assert "boom" not in r.text

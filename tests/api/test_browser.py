@@ -18,14 +18,14 @@ from fastapi.testclient import TestClient
 
 from abc_memory.store import MemoryStore
 from runtime.api.app import ApiConfig, create_app
-from tests.support.api_helpers import b64_png, crop_record, handle_points
+from tests.support.api_helpers import TEST_DEADLINE_S, b64_png, crop_record, handle_points
 from tests.support.live_server import live_server
 
 TOKEN = "browser-test-token-0123456789"
 CHROMIUM = os.environ.get("ROBO_ABC_CHROMIUM", "/usr/bin/chromium")  # Debian's chromium
 CHROMEDRIVER = os.environ.get("ROBO_ABC_CHROMEDRIVER", "/usr/bin/chromedriver")  # and chromium-driver
 SHOTS = Path(os.environ.get("ROBO_ABC_BROWSER_SHOTS", "/tmp/browser_shots"))
-CONFIG = ApiConfig(workers=1, executor="thread", max_image_side=1024)
+CONFIG = ApiConfig(workers=1, executor="thread", max_image_side=1024, deadline_s=TEST_DEADLINE_S)
 REJECTS = [
     {"source_uri": "test://broken.mp4", "source_hash": None, "category": "hammer", "stage": "decode",
      "reason": "unreadable_video", "frame": None, "detail": "moov atom not found"},

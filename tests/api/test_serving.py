@@ -18,7 +18,7 @@ from abc_memory.store import MemoryStore
 from runtime.api.app import ApiConfig, create_app
 from runtime.api.auth import TOKEN_ENV, check_bind, load_token
 from runtime.api.errors import ApiError
-from tests.support.api_helpers import b64_png, crop_record, handle_points
+from tests.support.api_helpers import TEST_DEADLINE_S, b64_png, crop_record, handle_points
 from tests.support.live_server import live_server
 
 TOKEN = "a-test-token-of-enough-length-0123"
@@ -66,7 +66,7 @@ def test_api_error_survives_a_process_boundary():
 
 def test_token_required_wrong_and_right(store_dir, tool_scene):
     store = MemoryStore.open(store_dir, readonly=True)
-    cfg = ApiConfig(workers=1, executor="thread")
+    cfg = ApiConfig(workers=1, executor="thread", deadline_s=TEST_DEADLINE_S)
     with TestClient(create_app(store, config=cfg, token=TOKEN.encode())) as c:
         body = _body(tool_scene, category="hammer", k=1)
         missing = c.post("/v1/affordance", json=body)
@@ -88,7 +88,7 @@ def test_token_required_wrong_and_right(store_dir, tool_scene):
 
 
 def test_grasp_route_checks_the_token_before_the_body():
-    with TestClient(create_app(query=GatedQuery(), config=ApiConfig(), token=TOKEN.encode())) as c:
+    with TestClient(create_app(query=GatedQuery(), config=ApiConfig(deadline_s=TEST_DEADLINE_S), token=TOKEN.encode())) as c:
         r = c.post("/v1/grasp", json={"depth": "x"})
         assert r.status_code == 401
 
@@ -179,7 +179,8 @@ def test_process_workers_answer_as_threads_do_and_see_new_commits(tmp_path, tool
     body = _body(tool_scene, category="hammer", k=2)
     answers = {}
     for executor in ("thread", "process"):
-        app = create_app(MemoryStore.open(root, readonly=True), config=ApiConfig(workers=2, executor=executor))
+        app = create_app(MemoryStore.open(root, readonly=True), config=ApiConfig(workers=2, executor=executor,
+                                                                                  deadline_s=TEST_DEADLINE_S))
         with TestClient(app) as c:
             _wait(lambda: c.get("/v1/ready").status_code == 200, f"the {executor} workers to be ready", 120)
             ready = c.get("/v1/ready").json()
@@ -229,7 +230,7 @@ def test_ready_waits_until_every_worker_has_warmed():
 
 def test_similarity_map_on_request(store_dir, tool_scene):
     store = MemoryStore.open(store_dir, readonly=True)
-    with TestClient(create_app(store, config=ApiConfig(workers=1, executor="thread"))) as c:
+    with TestClient(create_app(store, config=ApiConfig(workers=1, executor="thread", deadline_s=TEST_DEADLINE_S))) as c:
         plain = c.post("/v1/affordance", json=_body(tool_scene, category="hammer", k=1)).json()
         assert "similarity_map_png" not in plain
         r = c.post("/v1/affordance", json=_body(tool_scene, category="hammer", k=1, return_map=True))
@@ -246,9 +247,9 @@ def test_cors_is_off_unless_configured(store_dir):
     store = MemoryStore.open(store_dir, readonly=True)
     pre = {"Origin": "http://robot.lab", "Access-Control-Request-Method": "POST",
            "Access-Control-Request-Headers": "authorization"}
-    with TestClient(create_app(store, config=ApiConfig(workers=1, executor="thread"))) as c:
+    with TestClient(create_app(store, config=ApiConfig(workers=1, executor="thread", deadline_s=TEST_DEADLINE_S))) as c:
         assert "access-control-allow-origin" not in c.options("/v1/affordance", headers=pre).headers
-    cfg = ApiConfig(workers=1, executor="thread", cors_origins=("http://robot.lab",))
+    cfg = ApiConfig(workers=1, executor="thread", cors_origins=("http://robot.lab",), deadline_s=TEST_DEADLINE_S)
     with TestClient(create_app(store, config=cfg)) as c:
         r = c.options("/v1/affordance", headers=pre)
         assert r.headers["access-control-allow-origin"] == "http://robot.lab"

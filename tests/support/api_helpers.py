@@ -42,3 +42,8 @@ def b64_npy(arr) -> str:
     bio = io.BytesIO()
     np.save(bio, arr)
     return base64.b64encode(bio.getvalue()).decode()
+
+
+# Tests that are not about the deadline give queries all the time they need: on a loaded machine the first
+# query waits for worker processes to spawn and import, and a 10 s deadline would make such tests flaky.
+TEST_DEADLINE_S = 600.0
