@@ -3,7 +3,11 @@
 Synthetic clips of at least 8 categories (``abc_memory.synth.clips``) carry ground
 truth: contact events and per-frame affordance masks. Every clip is built three
 times: with ground-truth detections as JSON Lines (``jsonl``) and as an EPIC HOA
-pickle (``hoa``), and with the built-in detector (``builtin``). Figures:
+pickle (``hoa``), and with the built-in detector (``builtin``). The generator's skin
+is its own optical model, not the detectors' rule, and a share of clips is
+*skin-like* (a skin-coloured table, held part, sleeve or distractor; ``gt.json``
+``look``): every figure is also given on the skin-like clips and on the rest.
+Figures:
 
 * ``hit_rate``: accepted records whose mean point lies in the affordance mask of F_c
   (crop coordinates mapped back with ``crop_box``);
@@ -15,13 +19,17 @@ pickle (``hoa``), and with the built-in detector (``builtin``). Figures:
   decode, so machine noise cancels).
 
 Writes ``benchmarks/results/extraction.json`` and ``.md``; clips go to
-``benchmarks/work/extraction/`` (git-ignored). Run:
+``benchmarks/work/extraction/`` (git-ignored; one folder per seed, size and generator source, so
+clips of an older generator are never reused). Run:
 ``python benchmarks/extraction.py [--per-category 3] [--seed 0] [--sheets]``.
+``--compare-builtin`` also builds with the built-in detector and skin step of before the skin-like
+round (``PREVIOUS_BUILTIN``), as ``builtin@previous``, in the same run.
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import platform
 import statistics
@@ -42,11 +50,31 @@ GT_SUSPECT: list[str] = []
 # The defaults before the 2026-12 tuning (``--compare-previous`` builds the precomputed detectors with
 # these too, in the same run, as ``<detector>@previous``).
 PREVIOUS_DEFAULTS = {"postprocess": {"part_coverage": 0.0}}
+# The built-in detector's and the skin step's defaults before the skin-like round (``--compare-builtin``
+# builds the built-in detector with these too, as ``builtin@previous``): {"detector": BuiltinDetectorConfig
+# fields, "build": BuildConfig parts}. Filled in with every default that round changed.
+PREVIOUS_BUILTIN: dict = {
+    "detector": {"moving_skin": False, "register_skin_max_frac": 1.0, "second_hand_min_ratio": 0.0,
+                 "reach_order": "strongest", "rest_mask_close_px": 0, "enter_depth_px": 0,
+                 "rest_noise_factor": 0.0, "single_grasp": False},
+    "build": {"skin": {"occlusion_gate": False}},
+}
+# The skin step's defaults before the skin-like round, for the precomputed detectors (``--compare-gate``, on by
+# default: the rows ``<detector>@gate-off``, same run): the occlusion gate is a changed default.
+PREVIOUS_SKIN: dict = {"skin": {"occlusion_gate": False}}
 GOALS = {
     "precomputed": {"hit_rate": 0.95, "yield": 0.95},
-    "builtin": {"hit_rate": 0.85, "yield": 0.85},
+    "builtin": {"hit_rate": 0.85, "yield": 0.85, "skin_like_hit_rate": 0.75},
     "time_ratio_max": 2.0,
 }
+
+
+def generator_key() -> str:
+    """A short hash of the generator's source (``abc_memory/synth/*.py``): clips are cached per key."""
+    h = hashlib.sha256()
+    for p in sorted((ROOT / "abc_memory" / "synth").glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:10]
 
 
 def _mask_at(mask: np.ndarray, x: float, y: float) -> bool:
@@ -108,6 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sheets", action="store_true", help="also write a contact sheet per category (work folder)")
     ap.add_argument("--compare-previous", action="store_true",
                     help="also build jsonl/hoa with PREVIOUS_DEFAULTS (reported as <detector>@previous)")
+    ap.add_argument("--compare-builtin", action=argparse.BooleanOptionalAction,
+                    default=bool(PREVIOUS_BUILTIN["detector"] or PREVIOUS_BUILTIN["build"]),
+                    help="also build with the built-in detector and skin step of PREVIOUS_BUILTIN (reported as "
+                         "builtin@previous); on by default while PREVIOUS_BUILTIN holds a changed default")
+    ap.add_argument("--compare-gate", action=argparse.BooleanOptionalAction, default=True,
+                    help="also build jsonl/hoa with PREVIOUS_SKIN (the skin step without its occlusion gate), "
+                         "reported as <detector>@gate-off")
     ap.add_argument("--gt-suspect", nargs="*", default=GT_SUSPECT,
                     help="categories also left out in the 'without suspect ground truth' figures")
     args = ap.parse_args(argv)
@@ -117,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     from abc_memory.synth.clips import generate_clips
     from abc_memory.synth.gt import load_clip_gt
 
-    clips_root = args.work / f"clips-seed{args.seed}-n{args.per_category}"
+    clips_root = args.work / f"clips-seed{args.seed}-n{args.per_category}-g{generator_key()}"
     have = {p.parent.parent.name for p in clips_root.glob("*/*/masks.npz")} if clips_root.exists() else set()
     missing = [c for c in args.categories if c not in have]
     if missing:  # generated once per seed and size, then reused
@@ -127,14 +162,24 @@ def main(argv: list[str] | None = None) -> int:
     specs = [s for s in resolve_sources([clips_root]) if s.gt_category() in set(args.categories)]
     encoder = get_encoder("default")
     config = BuildConfig(seed=args.seed)
-    runs = [(det, det, config) for det in args.detectors]  # (label, detector, config)
+    runs = [(det, det, config, None) for det in args.detectors]  # (label, detector, config, builtin config)
     if args.compare_previous:
         prev = previous_config(config)
-        runs += [(f"{det}@previous", det, prev) for det in args.detectors if det != "builtin"]
-    labels = [label for label, _, _ in runs]
+        runs += [(f"{det}@previous", det, prev, None) for det in args.detectors if det != "builtin"]
+    if args.compare_gate:
+        gate_off = replace_parts(config, PREVIOUS_SKIN)
+        runs += [(f"{det}@gate-off", det, gate_off, None) for det in args.detectors if det != "builtin"]
+    if args.compare_builtin and "builtin" in args.detectors:
+        bcfg, bbuild = previous_builtin(config)
+        runs.append(("builtin@previous", "builtin", bbuild, bcfg))
+    labels = [label for label, _, _, _ in runs]
 
     per_det: dict[str, list[dict]] = defaultdict(list)
     per_det_cat: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    # rows by subset: "skin_like" / "not_skin_like", and "part:<name>" for each skin-like part
+    per_det_sub: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    gt_events_sub: Counter = Counter()
+    clip_looks: list[dict] = []
     reasons: dict[str, Counter] = defaultdict(Counter)
     build_s: dict[str, list[float]] = defaultdict(list)
     stage_s: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
@@ -150,21 +195,31 @@ def main(argv: list[str] | None = None) -> int:
         n_ev = len(gt_json.get("contact_events", []))
         gt_events_total += n_ev
         gt_events_cat[cat] += n_ev
+        look = gt_json.get("look") or {}
+        subs = ["skin_like" if look.get("skin_like") else "not_skin_like"]
+        subs += [f"part:{p}" for p in look.get("skin_like_parts", [])]
+        for sub in subs:
+            gt_events_sub[sub] += n_ev
+        clip_looks.append({"clip": f"{cat}/{spec.clip_dir.name}", "skin_like_parts": look.get("skin_like_parts", []),
+                           "ita_deg": (look.get("skin") or {}).get("ita_deg"),
+                           "cct_k": (look.get("illuminant") or {}).get("cct_k")})
         gt = load_clip_gt(spec.clip_dir)
         decode_s.append(plain_decode(spec.path))
-        for det, detector, cfg in runs:
+        for det, detector, cfg, bcfg in runs:
             t = time.perf_counter()
-            res = build_clip(spec, cat, detector=detector, encoder=encoder, config=cfg)
+            res = build_clip(spec, cat, detector=detector, encoder=encoder, config=cfg, builtin_config=bcfg)
             build_s[det].append(time.perf_counter() - t)
             for k, v in res.timings.items():
                 stage_s[det][k].append(v)
             row = score_records(res.records, gt)
             per_det[det].append(row)
             per_det_cat[det][cat].append(row)
+            for sub in subs:
+                per_det_sub[det][sub].append(row)
             reasons[det].update(f"{r['stage']}:{r['reason']}" for r in res.rejects)
             if args.sheets and det == "jsonl":
                 sheets[cat].extend(res.records)
-        print(f"[{i + 1}/{len(specs)}] {cat} {spec.clip_dir.name}: "
+        print(f"[{i + 1}/{len(specs)}] {cat} {spec.clip_dir.name} {'+'.join(look.get('skin_like_parts', [])) or '-'}: "
               + ", ".join(f"{d} {per_det[d][-1]['hits']}/{per_det[d][-1]['records']}/{n_ev}" for d in labels))
 
     results: dict = {
@@ -178,12 +233,23 @@ def main(argv: list[str] | None = None) -> int:
         "config_hash": config_hash(config),
         "previous_config_hash": config_hash(previous_config(config)) if args.compare_previous else None,
         "previous_defaults": PREVIOUS_DEFAULTS if args.compare_previous else None,
+        "previous_builtin": PREVIOUS_BUILTIN if args.compare_builtin else None,
+        "previous_skin": PREVIOUS_SKIN if args.compare_gate else None,
+        "generator": {"key": generator_key(), "skin_model": "two-layer melanin/haemoglobin reflectance "
+                      "(abc_memory.synth.skin_optics), not the detectors' rule",
+                      "skin_like_clips": sum(1 for c in clip_looks if c["skin_like_parts"]),
+                      "ita_deg_range": [min(c["ita_deg"] for c in clip_looks if c["ita_deg"] is not None),
+                                        max(c["ita_deg"] for c in clip_looks if c["ita_deg"] is not None)]
+                      if any(c["ita_deg"] is not None for c in clip_looks) else None,
+                      "clips": clip_looks},
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
         "detectors": {},
     }
     for det in labels:
         d = summarise(per_det[det], gt_events_total)
         d["by_category"] = {c: summarise(rows, gt_events_cat[c]) for c, rows in sorted(per_det_cat[det].items())}
+        d["by_subset"] = {k: summarise(rows, gt_events_sub[k]) for k, rows in sorted(per_det_sub[det].items())}
+        d["skin_like_hit_rate"] = d["by_subset"].get("skin_like", {}).get("hit_rate")
         keep = [c for c in per_det_cat[det] if c not in set(args.gt_suspect)]
         if len(keep) < len(per_det_cat[det]):
             d["without_suspect_gt"] = summarise([r for c in keep for r in per_det_cat[det][c]],
@@ -208,7 +274,7 @@ def main(argv: list[str] | None = None) -> int:
     for det in args.detectors:
         g = GOALS["builtin" if det == "builtin" else "precomputed"]
         r = results["detectors"][det]
-        goals[det] = {k: {"goal": v, "got": r[k], "met": r[k] >= v} for k, v in g.items()}
+        goals[det] = {k: {"goal": v, "got": r[k], "met": r[k] is not None and r[k] >= v} for k, v in g.items()}
     if pre:
         goals["time_ratio"] = {"goal": GOALS["time_ratio_max"], "got": thr["ratio"],
                                "met": thr["ratio"] <= GOALS["time_ratio_max"]}
@@ -223,6 +289,25 @@ def main(argv: list[str] | None = None) -> int:
     if args.sheets:
         write_sheets(sheets, args.work / "sheets")
     return 0
+
+
+def replace_parts(config, parts: dict):
+    """``config`` with the fields of ``parts`` (``{part: {field: value}}``) set."""
+    from dataclasses import replace
+
+    return replace(config, **{part: replace(getattr(config, part), **fields) for part, fields in parts.items()})
+
+
+def previous_builtin(config):
+    """``(BuiltinDetectorConfig, BuildConfig)`` with the fields of ``PREVIOUS_BUILTIN`` set back."""
+    from dataclasses import replace
+
+    from abc_memory.detections.builtin_config import BuiltinDetectorConfig
+
+    det = replace(BuiltinDetectorConfig(), **PREVIOUS_BUILTIN["detector"])
+    build = replace(config, **{part: replace(getattr(config, part), **fields)
+                               for part, fields in PREVIOUS_BUILTIN["build"].items()})
+    return det, build
 
 
 def previous_config(config):
@@ -260,6 +345,22 @@ def render_md(r: dict) -> str:
     for det, d in r["detectors"].items():
         lines.append(f"| {det} | {d['records']} | {d['hit_rate']:.3f} | {d['points_in_mask']:.3f} | "
                      f"{d['point_fraction']:.3f} | {d['yield']:.3f} | {d['seconds_per_clip']:.3f} |")
+    g = r.get("generator") or {}
+    subs = sorted({k for d in r["detectors"].values() for k in d.get("by_subset", {})},
+                  key=lambda k: (k != "skin_like", k != "not_skin_like", k))
+    if subs:
+        rng_ita = g.get("ita_deg_range") or [float("nan"), float("nan")]
+        lines += ["", f"Skin-like clips: {g.get('skin_like_clips')} of {r['clips']} (a skin-coloured table, held "
+                  f"part, sleeve or distractor; `part:` rows count a clip once per skin-like part). Skin tones "
+                  f"of this run: ITA {rng_ita[0]:.0f}° to {rng_ita[1]:.0f}°.", "",
+                  "| detector | " + " | ".join(f"{k} (hit_rate / yield, n)" for k in subs) + " |",
+                  "| --- |" + " --- |" * len(subs)]
+        for det, d in r["detectors"].items():
+            cells = []
+            for k in subs:
+                c = d.get("by_subset", {}).get(k)
+                cells.append(f"{c['hit_rate']:.3f} / {c['yield']:.3f}, {c['gt_events']}" if c else "-")
+            lines.append(f"| {det} | " + " | ".join(cells) + " |")
     sus = [(det, d["without_suspect_gt"]) for det, d in r["detectors"].items() if "without_suspect_gt" in d]
     if sus:
         left = sorted(set(r["categories"]) - set(sus[0][1]["categories"]))
@@ -286,11 +387,27 @@ def render_md(r: dict) -> str:
         rej = ", ".join(f"{k} x{v}" for k, v in d["rejects"].items()) or "none"
         lines.append(f"- {det}: {rej}")
     lines += ["", "## Notes", "",
+              "- The generator's world is its own (abc_memory.synth.skin_optics, .materials, .look): skin tones "
+              "from a two-layer melanin/haemoglobin reflectance model (ITA about +60 to -45) under a Planckian "
+              "illuminant of 2700-6500 K, white balanced in part; object, table and sleeve colours from "
+              "material palettes, never checked against the detectors' YCrCb box (a warm light puts greys, "
+              "whites, pinks and beiges into it). A share of clips (30 %) is skin-like: a wooden / cork / "
+              "cardboard table, a held part of wood, beige plastic or bread colour, a sleeve or a distractor "
+              "near the clip's own skin tone; the other clips hold nothing skin-like by the generator's own "
+              "model. Figures of this file are not comparable with those made on the generator before.",
+              "- `builtin@previous`: the same clips built with the built-in detector and skin step of before the "
+              "skin-like round (`PREVIOUS_BUILTIN`: no moving-skin / hand-colour model, the old reach and rest "
+              "rules, no occlusion gate in the skin step), in the same run.",
+              "- `<detector>@gate-off` rows: jsonl / hoa built without the skin step's occlusion gate "
+              "(`PREVIOUS_SKIN`, `skin.occlusion_gate=false`: skin colour alone, the rule before this round), "
+              "same run.",
+              "- `hit_rate` counts records; with a low yield it says little: the yield (records / ground-truth "
+              "events) is beside it in every table.",
+              "- Timing ratios were measured on a machine shared with other work (2 cores): hit rates are "
+              "deterministic, the ratios are not.",
               "- Scoring is strict: a record counts as a hit only when its mean point lies inside the ground-truth "
               "affordance mask of F_c (no tolerance). Misses on thin parts (wine-glass stem, mug-handle root) are "
               "often 1-3 px off the mask.",
-              "- `drawer`, `door_handle`: their ground-truth masks (which used to mark the cabinet / door rim) "
-              "were fixed in the generator; clips are regenerated in a fresh work folder for this run.",
               "- `<detector>@previous` rows: same clips and detections, built with the defaults before this "
               "round (`PREVIOUS_DEFAULTS`, `--compare-previous`).",
               "- `postprocess.part_coverage` (0 -> 0.5: keep the points on the colours the hand's footprint "

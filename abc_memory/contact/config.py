@@ -48,7 +48,8 @@ class SkinConfig:
     PAPER: ClassVar[dict[str, str]] = {"fingertip_quantile": "0: every skin pixel (the switch is not in the paper)"}
 
     #: defaults that are not the paper's (field -> the paper's rule)
-    DIFFERS: ClassVar[dict[str, str]] = {"amodal_object_box": "false: the object box of F_j as detected"}
+    DIFFERS: ClassVar[dict[str, str]] = {"amodal_object_box": "false: the object box of F_j as detected",
+                                         "occlusion_gate": "false: skin colour alone"}
 
     cr_range: tuple[int, int] = (133, 173)
     cb_range: tuple[int, int] = (77, 127)
@@ -84,6 +85,22 @@ class SkinConfig:
     wrist_border_px: float = 2.0
     # Weight of the hand -> object direction against the away-from-border direction (0..1).
     finger_direction_mix: float = 0.5
+    # Not in the paper: skin pixels count only where F_j differs from the clear frame F_c brought onto
+    # F_j by the chain's homography (the hand is what covers the object at F_j; a skin-coloured object,
+    # table or print looks in F_j as it looked in F_c). Differences: max over channels (0-255) after a
+    # Gaussian blur of ``occlusion_blur_px``, beyond F_c's range over a ``occlusion_tolerance_px`` window
+    # (the homography is good to a pixel or two; points above the table plane shift a little), with
+    # F_c brought to F_j's exposure; grown by ``occlusion_grow_px``. When the gate keeps fewer than
+    # ``occlusion_min_share`` of the skin pixels (or fewer than min_skin_pixels), it is not applied.
+    # False: the paper's rule (skin colour alone).
+    occlusion_gate: bool = True
+    occlusion_threshold: int = 20
+    occlusion_blur_px: int = 5
+    occlusion_tolerance_px: int = 5
+    occlusion_grow_px: int = 1
+    occlusion_min_share: float = 0.2
+    # F_c's exposure is matched to F_j's outside the hand box grown by this many px
+    occlusion_hand_margin_px: int = 4
 
 
 @dataclass(frozen=True)

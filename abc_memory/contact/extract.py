@@ -94,7 +94,8 @@ def extract_event(event: ContactEvent, frames, detections: Mapping, config: Buil
     region_box = first.object_box
     if config.skin.amodal_object_box:
         region_box = amodal_box(region_box, cf.object_box, chain.H)
-    cp = contact_points(frames[fj], first.hand_box, region_box, config.skin, rng)
+    cp = contact_points(frames[fj], first.hand_box, region_box, config.skin, rng,
+                        reference=(frames[cf.frame], chain.H))
     if cp.points is None:
         return EventResult(event, cf, chain, reject=("contact_points", cp.reason, fj, cp.detail))
     mapped = apply_homography(chain.H, cp.points)

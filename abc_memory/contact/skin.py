@@ -17,6 +17,11 @@ Fallbacks (``SkinConfig.fallback``) when the region holds fewer than
 either take the region's centre as the single contact point (``dilate_then_centre``)
 or reject the event (``no_skin_pixels``).
 
+Not in the paper, on by default (``occlusion_gate``): with the clear frame F_c and the homography
+F_j -> F_c, a skin pixel counts only where F_j differs from F_c brought onto F_j (:func:`occluder_mask`):
+the hand is what covers the object at F_j, while a skin-coloured object, table or print looks in F_j as
+it looked in F_c. The Bayes classifier alone cannot tell a hand from a wooden handle of its colour.
+
 Optional, off by default (``fingertip_quantile``): when the hand box lies inside a large
 object's box, keep only the skin pixels at the fingertip end (``fingertip_pixels``; the wrist
 side is where the forearm leaves the hand box, else the frame border, else opposite the
@@ -134,16 +139,55 @@ def skin_mask(bgr: np.ndarray, hand_box: Box, object_box: Box, config: SkinConfi
     return out
 
 
+def occluder_mask(bgr: np.ndarray, reference: tuple[np.ndarray, np.ndarray] | None, hand_box: Box,
+                  config: SkinConfig) -> np.ndarray | None:
+    """Pixels of ``bgr`` (F_j) that differ from the clear frame: ``reference`` = ``(F_c, H)`` with H
+    mapping F_j to F_c (see ``SkinConfig.occlusion_gate``); None when there is no reference."""
+    if reference is None or not config.occlusion_gate:
+        return None
+    ref, H = reference
+    h, w = bgr.shape[:2]
+    try:
+        Hi = np.linalg.inv(np.asarray(H, np.float64))
+    except np.linalg.LinAlgError:
+        return None
+    kb = max(1, int(config.occlusion_blur_px)) | 1
+    warped = cv2.warpPerspective(cv2.GaussianBlur(ref, (kb, kb), 0), Hi, (w, h), flags=cv2.INTER_LINEAR)
+    valid = cv2.warpPerspective(np.full(ref.shape[:2], 255, np.uint8), Hi, (w, h), flags=cv2.INTER_NEAREST)
+    valid = cv2.erode(valid, np.ones((2 * kb + 1, 2 * kb + 1), np.uint8)) > 0
+    img = cv2.GaussianBlur(bgr, (kb, kb), 0).astype(np.float32)
+    warped = warped.astype(np.float32)
+    # F_c at F_j's exposure: one gain per channel, the median ratio outside the hand box (grown: it is loose)
+    outside = valid.copy()
+    x1, y1, x2, y2 = _int_box(hand_box, w, h, grow=float(config.occlusion_hand_margin_px))
+    outside[y1:y2, x1:x2] = False
+    if outside.sum() > 100:
+        warped *= np.median(img[outside] / np.maximum(warped[outside], 1.0), axis=0)
+    tol = np.ones((max(1, int(config.occlusion_tolerance_px)),) * 2, np.uint8)
+    diff = np.maximum(cv2.erode(warped, tol) - img, img - cv2.dilate(warped, tol)).max(axis=2)
+    changed = (diff > config.occlusion_threshold) | ~valid  # unknown: left to the colour
+    if config.occlusion_grow_px > 0:
+        g = 2 * int(config.occlusion_grow_px) + 1
+        changed = cv2.dilate(changed.astype(np.uint8), np.ones((g, g), np.uint8)) > 0
+    return changed
+
+
 def contact_points(
     bgr: np.ndarray,
     hand_box: Box,
     object_box: Box,
     config: SkinConfig,
     rng: np.random.Generator,
+    reference: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> ContactPoints:
-    """Sample ``n_contact_points`` skin pixels of hand box ∩ object box at F_j (seeded by ``rng``)."""
+    """Sample ``n_contact_points`` skin pixels of hand box ∩ object box at F_j (seeded by ``rng``).
+
+    ``reference``: ``(F_c, H)``, the clear frame and the homography F_j -> F_c; with
+    ``occlusion_gate`` only skin pixels where F_j differs from F_c count (the hand covers the object
+    at F_j; a skin-coloured object looks the same in both)."""
     h, w = bgr.shape[:2]
     model = SkinModel(bgr, hand_box, object_box, config)
+    occluder = occluder_mask(bgr, reference, hand_box, config)
     inter = intersect(hand_box, object_box)
     attempts: list[tuple[str, float]] = [("skin", 0.0)]
     if config.fallback != "reject":
@@ -162,6 +206,10 @@ def contact_points(
         if x2 <= x1 or y2 <= y1:
             continue
         m = model.mask(region)
+        if occluder is not None:
+            gated = m & occluder[y1:y2, x1:x2]
+            if gated.sum() >= max(config.min_skin_pixels, config.occlusion_min_share * m.sum()):
+                m = gated
         ys, xs = np.nonzero(m)
         if len(xs) >= config.min_skin_pixels:
             xs, ys = fingertip_pixels(xs + x1 + 0.5, ys + y1 + 0.5, hand_box, object_box, (h, w), config, model)

@@ -36,7 +36,19 @@ What it does, per frame, at a working width of ``work_width`` pixels:
 Clip level (``detect``; tried first, the per-frame and moved-object paths below are its fallback):
 
 * **Registration**: every frame onto frame 0 by an ORB + RANSAC homography of the table plane (skin
-  masked out), so hand masks and images of different frames can be compared.
+  masked out while it covers at most ``register_skin_max_frac`` of the frame), so hand masks and images
+  of different frames can be compared.
+* **The hand is the skin that moves** (``moving_skin``): kitchens are full of things the fixed skin
+  rule takes for skin (wood, cork, cardboard, bread, beige plastic; reds and pinks; whites and greys
+  under warm light). The clip's background is each pixel's median over its earliest frames without skin
+  colour near it (``background_samples``; the scene before the hand came); a pixel is foreground where
+  the frame, brought to the background's exposure, lies outside the background's range over a small
+  window (``foreground_tolerance_px``) by more than ``foreground_threshold``, in this frame and a
+  neighbouring one. **The hand's colour is learnt per clip** (``hand_colour_model``): the largest
+  foreground region entering through the frame border in the frames before ``hand_model_until`` is the
+  arm, its distal part (``hand_distal_frac``) the hand; a Gaussian in chromaticity fitted to it (robustly)
+  decides which foreground pixels are the hand (a sleeve or a moved object of another colour is not),
+  whether or not the fixed rule takes them. Without a background the rule alone decides.
 * **Contact onset = the hand comes to rest** (``use_hand_rest``): a grasping hand reaches fast, slows
   down while the fingers close, and holds still before it lifts. The *reach* is the frame of largest
   change of the registered hand mask (XOR over union, mean over ``reach_window``) among frames whose
@@ -155,6 +167,7 @@ class BuiltinDetector(ClipAnalysis):
             fill = area / max((box[2] - box[0]) * (box[3] - box[1]), 1)
             hands.append(HandRegion(mask=pix, box=box, area=area, fill=fill))
         hands.sort(key=lambda h: -h.area)
+        hands = [hd for i, hd in enumerate(hands) if i == 0 or hd.area >= cfg.second_hand_min_ratio * hands[0].area]
         return hands[: cfg.max_hands]
 
     def _regions(self, bgr: np.ndarray, skin: np.ndarray) -> list[tuple[np.ndarray, int]]:
@@ -331,7 +344,14 @@ class BuiltinDetector(ClipAnalysis):
         if cfg.use_motion and same_size and len(smalls) >= 8:
             homs = self._register(smalls, skins)
             if cfg.use_hand_rest:
-                out = self._detect_rest(indices, shapes, scales, smalls, skins, hands, homs)
+                r_skins, r_hands = skins, hands
+                if cfg.moving_skin:
+                    # the hand is the skin that moves: skin-coloured things at rest are left out (the
+                    # fallbacks below keep the rule's skin: they find objects as smooth regions of any
+                    # other colour, and a sleeve the colour model leaves out would pass for one)
+                    r_skins = self._moving_skin(smalls, skins, homs)
+                    r_hands = [self._hands(s) for s in r_skins]
+                out = self._detect_rest(indices, shapes, scales, smalls, r_skins, r_hands, homs)
                 if out is not None:
                     return out
             moved = self._moved_object(smalls, skins, homs)
@@ -448,6 +468,45 @@ class BuiltinDetector(ClipAnalysis):
                 else:
                     hands_out.append(replace(hd, side=side, state="no_contact", offset=(0.0, 0.0)))
             out[index] = replace(det, hands=tuple(hands_out), objects=(odet,))
+        if cfg.single_grasp:
+            out = self._first_run_only(out)
+        return out
+
+    def _first_run_only(self, out: dict[int, FrameDetections]) -> dict[int, FrameDetections]:
+        """Contact only in the first run of contact frames (gaps of ``single_grasp_gap`` frames bridged):
+        the clip path finds one grasp, and its hand's box flickers in and out of the grown object box
+        while it lifts the object."""
+        frames = sorted(out)
+        for f in frames:  # one hand holds it: the one whose box overlaps the object's box the most
+            det = out[f]
+            touching = [h for h in det.hands if h.in_object_contact]
+            if len(touching) > 1 and det.objects:
+                ob = det.objects[0].box
+
+                def overlap(h, ob=ob):
+                    return max(0.0, min(h.box[2], ob[2]) - max(h.box[0], ob[0])) * max(
+                        0.0, min(h.box[3], ob[3]) - max(h.box[1], ob[1]))
+
+                keep = max(touching, key=overlap)
+                out[f] = replace(det, hands=tuple(h if (h is keep or not h.in_object_contact) else
+                                                  replace(h, state="no_contact", offset=(0.0, 0.0))
+                                                  for h in det.hands))
+        contact = [any(h.in_object_contact for h in out[f].hands) for f in frames]
+        if not any(contact):
+            return out
+        start = contact.index(True)
+        end, gap = start, 0
+        for i in range(start + 1, len(frames)):
+            if contact[i]:
+                end, gap = i, 0
+            else:
+                gap += 1
+                if gap > self.config.single_grasp_gap:
+                    break
+        for i, f in enumerate(frames):
+            if i > end and contact[i]:
+                out[f] = replace(out[f], hands=tuple(replace(h, state="no_contact", offset=(0.0, 0.0))
+                                                     for h in out[f].hands))
         return out
 
     def _contact_type(self, obj: ObjectRegion, w: int, h: int) -> str:

@@ -28,6 +28,8 @@ class ClipAnalysis:
 
         def feats(k):
             grey = cv2.cvtColor(smalls[k], cv2.COLOR_BGR2GRAY)
+            if skins[k].mean() > cfg.register_skin_max_frac:  # skin-coloured scenery: RANSAC copes with the hand
+                return orb.detectAndCompute(grey, None)
             mask = (~cv2.dilate(skins[k].astype(np.uint8), disk(9)).astype(bool)).astype(np.uint8) * 255
             return orb.detectAndCompute(grey, mask)
 
@@ -46,6 +48,170 @@ class ClipAnalysis:
                     if H is None or inl is None or int(inl.sum()) < cfg.min_inliers:
                         H = None
             out.append(H)
+        return out
+
+    def _moving_skin(self, smalls, skins, homs) -> list[np.ndarray]:
+        """Each frame's skin-rule mask kept where the frame differs from the clip's background (see
+        ``moving_skin``): skin-coloured things at rest are not the hand. Frames without a homography, and
+        clips with too few, keep the rule's mask."""
+        import warnings
+
+        import cv2
+
+        cfg = self.config
+        n = len(smalls)
+        h, w = smalls[0].shape[:2]
+        ok = [k for k in range(n) if homs[k] is not None]
+        if len(ok) < cfg.background_min_frames:
+            return skins
+        kb = max(1, int(cfg.foreground_blur_px)) | 1
+        ones = np.full((h, w), 255, np.uint8)
+
+        def warp(img, H, flags=cv2.INTER_LINEAR):
+            return cv2.warpPerspective(img, H, (w, h), flags=flags)
+
+        blurred = {k: cv2.GaussianBlur(smalls[k], (kb, kb), 0).astype(np.float32) for k in ok}
+        early = [k for k in ok if k < max(cfg.background_min_frames, int(cfg.skin_background_until * n))]
+        sample = early[:: max(1, int(cfg.background_stride))]
+        stack = np.full((len(sample), h, w, 3), np.nan, np.float32)
+        skin_at = np.zeros((len(sample), h, w), bool)
+        near = disk(2 * cfg.background_skin_px + 1)
+        for i, k in enumerate(sample):
+            v = warp(ones, homs[k], cv2.INTER_NEAREST) > 0
+            stack[i][v] = warp(blurred[k], homs[k])[v]
+            skin_at[i] = warp(cv2.dilate(skins[k].astype(np.uint8), near), homs[k], cv2.INTER_NEAREST) > 0
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # pixels no frame covers stay NaN
+            bg = np.nanmedian(stack, axis=0)
+            # exposure drifts over a clip: one gain per frame and channel (median ratio to the background)
+            gains = np.nanmedian(stack / np.maximum(bg, 1.0)[None], axis=(1, 2))
+            stack /= np.maximum(gains, 1e-3)[:, None, None, :]
+            # a pixel's background is the median of its earliest ``background_samples`` frames in which the
+            # rule sees no skin near it (an arm that rests in one place for most of the frames is not the
+            # background there); a pixel of skin colour in (nearly) every frame (a wooden table) takes its
+            # earliest frames whatever the rule says: the scene before the hand came
+            valid = ~np.isnan(stack[..., 0])
+            k_max = max(1, int(cfg.background_samples))
+            clean = valid & ~skin_at
+            enough = clean.sum(axis=0) >= k_max
+            use = np.where(enough[None], clean, valid)
+            use &= np.cumsum(use, axis=0) <= k_max
+            bg = np.nanmedian(np.where(use[..., None], stack, np.nan), axis=0)
+        covered = ~np.isnan(bg).any(axis=2)
+        bg = np.nan_to_num(bg, nan=0.0)
+        grow = disk(2 * cfg.foreground_grow_px + 1)
+        tol = np.ones((max(1, cfg.foreground_tolerance_px),) * 2, np.uint8)
+        out = list(skins)
+        fgs: list = [None] * n
+        for k in ok:
+            Hi = np.linalg.inv(homs[k])
+            bgk = warp(bg, Hi)
+            cov = warp(covered.astype(np.uint8), Hi, cv2.INTER_NEAREST)
+            # the background's rim blends with the warp's black border: not known there
+            cov = cv2.erode(cov, disk(2 * kb + 1)) > 0
+            img = blurred[k]
+            stat = cov & ~skins[k]
+            if stat.sum() < cfg.gain_min_plain_share * cov.sum():  # mostly skin colour: the median copes
+                stat = cov
+            gain = np.median(img[stat] / np.maximum(bgk[stat], 1.0), axis=0) if stat.sum() > 100 else np.ones(3)
+            img = img / np.maximum(gain, 1e-3)
+            # how far the frame lies outside the background's range over the tolerance window
+            diff = np.maximum(cv2.erode(bgk, tol) - img, img - cv2.dilate(bgk, tol)).max(axis=2)
+            fgs[k] = (diff > cfg.foreground_threshold) & cov  # no background known: not taken for the hand
+        if cfg.foreground_persist:
+            raw = list(fgs)
+            for k in ok:
+                near = [raw[j] for j in (k - 1, k + 1) if 0 <= j < n and raw[j] is not None]
+                if near:
+                    fgs[k] = raw[k] & cv2.dilate(np.logical_or.reduce(near).astype(np.uint8), grow).astype(bool)
+        tight = list(fgs)  # before the grow: what the hand's colour is learnt from
+        for k in ok:
+            fgs[k] = cv2.dilate(fgs[k].astype(np.uint8), grow).astype(bool)
+            out[k] = skins[k] & fgs[k]
+        if cfg.hand_colour_model:
+            out = self._hand_colours(smalls, out, fgs, tight)
+        return out
+
+    def _hand_colours(self, smalls, moving, fgs, tight) -> list[np.ndarray]:
+        """The hand as the moving pixels of the hand's own colour (see ``hand_colour_model``); ``moving``:
+        moving skin-rule pixels per frame, ``fgs``: foreground per frame (None: no background), ``tight``:
+        the foreground before it was grown."""
+        import cv2
+
+        cfg = self.config
+        n = len(smalls)
+        h, w = smalls[0].shape[:2]
+        b = max(1, int(cfg.arm_entry_px))
+        edge = np.zeros((h, w), bool)
+        edge[:b, :] = edge[-b:, :] = True
+        edge[:, :b] = edge[:, -b:] = True
+
+        kb = max(1, int(cfg.hand_colour_blur_px)) | 1
+
+        def chroma(k):
+            # on a lightly blurred frame: sensor noise and JPEG would make the mask's rim flicker
+            f = cv2.GaussianBlur(smalls[k], (kb, kb), 0).astype(np.float32)
+            s = f.sum(axis=2)
+            return np.stack([f[..., 2], f[..., 1]], axis=-1) / np.maximum(s, 1.0)[..., None], s
+
+        samples = []
+        for k in range(min(n, int(cfg.hand_model_until * n))):
+            if tight[k] is None:
+                continue
+            m = cv2.morphologyEx(tight[k].astype(np.uint8), cv2.MORPH_OPEN, disk(cfg.hand_open_px))
+            n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+            # the arm: the largest foreground region that enters the view through its border
+            best, best_area = None, cfg.min_hand_area_frac * h * w
+            for j in range(1, n_cc):
+                if stats[j, cv2.CC_STAT_AREA] >= best_area:
+                    blob = labels == j
+                    if (blob & edge).sum() >= 3:
+                        best, best_area = blob, stats[j, cv2.CC_STAT_AREA]
+            if best is None:
+                continue
+            entry = best & edge
+            d = cv2.distanceTransform((~entry).astype(np.uint8), cv2.DIST_L2, 3)
+            tip = best & (d >= cfg.hand_distal_frac * float(d[best].max()))
+            rg, s = chroma(k)
+            # its interior (a rim blends with what lies behind), of skin colour by the rule where it can be
+            tip = cv2.erode(tip.astype(np.uint8), disk(cfg.hand_model_erode_px)).astype(bool)
+            ruled = tip & moving[k]
+            px = rg[(ruled if ruled.sum() >= cfg.hand_model_rule_share * tip.sum() else tip)
+                    & (s >= cfg.hand_min_intensity)]
+            # every frame weighs alike (a forearm alone in view, before the hand, is one frame's worth)
+            step = max(1, len(px) // max(1, cfg.hand_model_frame_pixels))
+            samples.append(px[::step])
+        pts = np.concatenate(samples) if samples else np.zeros((0, 2), np.float32)
+        if len(pts) < cfg.hand_model_min_pixels:
+            return moving
+        # robust fit: the median and the MAD first, then the mean and covariance of the pixels within
+        # ``hand_colour_max_sigma`` (what is left of a sleeve or the table goes)
+        mu = np.median(pts, axis=0)
+        mad = 1.4826 * np.median(np.abs(pts - mu), axis=0) + 1e-4
+        cov = np.diag(mad**2)
+        lim = cfg.hand_colour_max_sigma**2
+        for _ in range(3):
+            d2 = np.einsum("ni,ij,nj->n", pts - mu, np.linalg.inv(cov), pts - mu)
+            core = pts[d2 < lim]
+            if len(core) < cfg.hand_model_min_pixels:
+                break
+            mu, cov = core.mean(axis=0), np.cov(core.T) + np.eye(2) * 1e-6
+        # a floor under the spread: the samples are the hand's interior in a few frames, its shading and
+        # rim in other frames vary more
+        ev, evec = np.linalg.eigh(cov)
+        cov = evec @ np.diag(np.maximum(ev, cfg.hand_colour_min_sd**2)) @ evec.T
+        icov = np.linalg.inv(cov)
+        self._hand_model = (mu, cov)  # for inspection
+        out = []
+        for k in range(n):
+            if fgs[k] is None:
+                out.append(moving[k])
+                continue
+            rg, s = chroma(k)
+            dlt = rg - mu
+            d2 = np.einsum("...i,ij,...j->...", dlt, icov, dlt)
+            m = (fgs[k] & (d2 < lim) & (s >= cfg.hand_min_intensity)).astype(np.uint8)
+            out.append(cv2.morphologyEx(m, cv2.MORPH_OPEN, disk(cfg.hand_open_px)).astype(bool))
         return out
 
     def _moved_object(self, smalls, skins, homs) -> tuple[np.ndarray, np.ndarray] | None:
@@ -164,11 +330,17 @@ class ClipAnalysis:
     def _registered_hands(self, hands, homs, w, h) -> list[np.ndarray]:
         import cv2
 
+        cfg = self.config
         out = []
         for k in range(len(hands)):
             m = np.zeros((h, w), np.uint8)
             for hd in hands[k]:
                 m |= hd.mask.astype(np.uint8)
+            if cfg.rest_mask_close_px > 0 and m.any():
+                # the hand's outline, not its speckle: a closed mask with its holes filled
+                m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, disk(cfg.rest_mask_close_px))
+                cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+                m = cv2.drawContours(np.zeros_like(m), cnts, -1, 1, -1)
             out.append(cv2.warpPerspective(m, homs[k], (w, h), flags=cv2.INTER_NEAREST) > 0)
         return out
 
@@ -188,11 +360,18 @@ class ClipAnalysis:
         cfg = self.config
         n = len(hands)
         b = cfg.border_margin_px
-        border = [
-            not hands[k]
-            or any(x1 <= b or y1 <= b or x2 >= w - b or y2 >= h - b for x1, y1, x2, y2 in (hd.box for hd in hands[k]))
-            for k in range(n)
-        ]
+        yy, xx = np.mgrid[0:h, 0:w]
+        depth_of = np.minimum(np.minimum(xx, w - 1 - xx), np.minimum(yy, h - 1 - yy))
+
+        def entering(hd) -> bool:
+            x1, y1, x2, y2 = hd.box
+            if not (x1 <= b or y1 <= b or x2 >= w - b or y2 >= h - b):
+                return False
+            # touching the border: still entering unless it reaches ``enter_depth_px`` into the view (an
+            # arm whose sleeve passes for skin touches the border all along)
+            return cfg.enter_depth_px <= 0 or int(depth_of[hd.mask].max()) < cfg.enter_depth_px
+
+        border = [not hands[k] or any(entering(hd) for hd in hands[k]) for k in range(n)]
         change = np.ones(n)
         change[0] = 0.0  # no frame before the first
         for k in range(1, n):
@@ -219,8 +398,14 @@ class ClipAnalysis:
             if union:
                 ahead[k] = float((masks[k] ^ masks[k + span]).sum()) / union
         out = []
-        for reach in sorted(peaks, key=lambda k: (-mean[k], k)):
+        order = (lambda k: k) if cfg.reach_order == "first" else (lambda k: (-mean[k], k))
+        for reach in sorted(peaks, key=order):
             level = max(cfg.rest_change, cfg.rest_frac * float(mean[reach]))
+            if cfg.rest_noise_factor > 0 and reach + 1 < n - span:
+                # a mask learnt per clip flickers at its rim: the hand is at rest when its mask changes no
+                # more than it does at its stillest after the reach
+                floor = cfg.rest_noise_factor * float(np.percentile(ahead[reach + 1 : n - span], 20))
+                level = max(level, min(floor, cfg.rest_noise_max))
             rest = next((k for k in range(reach, n) if ahead[k] < level and not border[k]), None)
             if rest is not None and all(rest != r for _, r in out):
                 out.append((reach, rest))

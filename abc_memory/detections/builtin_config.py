@@ -23,6 +23,9 @@ class BuiltinDetectorConfig:
     hand_group_px: int = 9
     min_hand_area_frac: float = 0.003
     max_hands: int = 2
+    #: a second hand must be at least this share of the first's area (two hands are about the same size;
+    #: smaller skin-coloured pieces are something else)
+    second_hand_min_ratio: float = 0.3
     # --- objects (texture saliency)
     texture_window: int = 7
     #: mean gradient magnitude (Sobel, intensities in [0, 1]) below which a neighbourhood is smooth
@@ -46,6 +49,76 @@ class BuiltinDetectorConfig:
     # --- clip level: the object the hand moves (camera motion compensated by table-plane homographies)
     use_motion: bool = True
     orb_features: int = 1500
+    #: skin-rule pixels are masked out of the registration's features only while they cover at most this
+    #: share of the frame (a hand); a skin-coloured table or counter would leave nothing to register on
+    register_skin_max_frac: float = 0.2
+    # --- the hand is the skin that moves (clip level, after registration): kitchens are full of things
+    # of skin colour (wood, cork, cardboard, bread, beige plastic; red and pink surfaces pass the YCrCb box
+    # too, warm light pushes beige into it), and they stay where they are while the hand comes and goes
+    #: skin-rule pixels are the hand only where the frame differs from the clip's background (the
+    #: per-pixel median of the registered frames, each frame brought to its exposure) by more than
+    #: ``foreground_threshold``; False: every skin-rule pixel is the hand (the rule alone)
+    moving_skin: bool = True
+    #: the background is the median of every ``background_stride``-th registered frame in
+    #: [0, skin_background_until * n): the scene before the grasp (after it, the hand holds still where it
+    #: grasped for half the clip and a median of the whole clip would take it for background)
+    skin_background_until: float = 0.45
+    background_stride: int = 1
+    #: the background of a pixel is the median of its earliest ``background_samples`` frames in which the
+    #: skin rule sees nothing within ``background_skin_px`` of it (the scene before the hand came there);
+    #: where fewer frames are free of skin colour, of its earliest frames
+    background_skin_px: int = 2
+    background_samples: int = 5
+    #: fewest registered frames for a background (else the rule alone decides)
+    background_min_frames: int = 8
+    #: colour difference (max over channels, 0-255, after a ``foreground_blur_px`` Gaussian blur) from the
+    #: background above which a pixel is foreground; noise, JPEG and a pixel of registration error stay
+    #: below it, a hand over a table of its own colour differs by its shading and the table's grain
+    foreground_threshold: int = 18
+    foreground_blur_px: int = 5
+    #: ... measured against the background's range over a window of this many px (registration is good to
+    #: a pixel or two and the table's print is sharp; the range keeps its edges from passing for motion)
+    foreground_tolerance_px: int = 7
+    #: a pixel is foreground only if it is also foreground in a neighbouring frame: a motion-blurred frame
+    #: (a fast head turn) differs from the background along every edge, for that one frame
+    foreground_persist: bool = True
+    #: a frame's exposure gain is measured on the pixels the skin rule does not take, unless they are less
+    #: than this share of the frame (a skin-coloured table): then on all (the median copes with the hand)
+    gain_min_plain_share: float = 0.2
+    #: the foreground is grown by this many px (work resolution) before it gates the skin rule: a hand over
+    #: a surface of its own colour differs from it in patches
+    foreground_grow_px: int = 3
+    #: the hand's colour, learnt per clip from the arm entering the view: in the frames before
+    #: ``hand_model_until * n`` the largest moving skin region is the arm; where it reaches the frame border
+    #: its pixels farther than ``hand_distal_frac`` of its reach from the border are the hand (the fingers
+    #: and palm, not a sleeve), elsewhere all of it. A Gaussian in chromaticity (r, g = R, G / (R + G + B):
+    #: shading changes intensity, not chromaticity) fitted to them (median, then the covariance of the
+    #: pixels within ``hand_colour_max_sigma``) decides: a moving pixel is the hand when it lies within
+    #: ``hand_colour_max_sigma`` (Mahalanobis) of it and is at least ``hand_min_intensity`` bright (R + G + B,
+    #: 0-765), whatever the fixed rule says: a pink, white or red sleeve under warm light passes the rule,
+    #: dark skin in warm light may fail it. False: the rule and the motion alone
+    hand_colour_model: bool = True
+    hand_model_until: float = 0.45
+    hand_distal_frac: float = 0.6
+    hand_colour_max_sigma: float = 3.0
+    #: least standard deviation of the chromaticity model along any axis
+    hand_colour_min_sd: float = 0.008
+    hand_min_intensity: int = 90
+    #: fewest pixels for the model; at most about this many from one frame
+    hand_model_min_pixels: int = 200
+    hand_model_frame_pixels: int = 150
+    #: the hand's pixels are taken from its interior (eroded by a disk this many px across: a rim blends
+    #: with what lies behind it), and of those the ones the skin rule takes, while they are at least this
+    #: share of them (dark skin in warm light may fail the rule: then all)
+    hand_model_erode_px: int = 5
+    hand_model_rule_share: float = 0.5
+    #: the hand mask is opened with a disk this many px across: blends along a sleeve's or an object's rim
+    #: take on a skin-like chromaticity in a line a pixel or two wide
+    hand_open_px: int = 5
+    #: chromaticity is taken of the frame blurred by a Gaussian this many px across
+    hand_colour_blur_px: int = 3
+    #: a moving region within this many px of the frame border enters the view there (an arm)
+    arm_entry_px: int = 8
     ransac_px: float = 3.0
     min_inliers: int = 25
     #: background = median of the registered frames in [0, background_until * n)
@@ -82,6 +155,9 @@ class BuiltinDetectorConfig:
     #: the hand mask, registered onto the previous frame, changes by less than ``rest_change`` (XOR over
     #: union); None: onset from the object's motion only (``grasp_lead_frames``)
     use_hand_rest: bool = True
+    #: the hand masks compared for the reach and the rest are closed with a disk this many px across and
+    #: their holes filled (a mask learnt per clip has a ragged rim that changes from frame to frame; 0: off)
+    rest_mask_close_px: int = 9
     rest_change: float = 0.07
     #: the change is measured from each frame to the one ``rest_span`` frames later (the hand stays
     #: still from the onset on; a span over 1 also sees the slow end of the fingers' closing)
@@ -89,15 +165,27 @@ class BuiltinDetectorConfig:
     #: ... or less than this share of the reach's change, if that is more (fast clips: the hand's
     #: motion per frame scales with the frame rate)
     rest_frac: float = 0.15
+    #: ... or less than this many times the change at the hand's stillest after the reach (the 20th
+    #: percentile: a mask's rim flickers from frame to frame), if that is more; 0: off
+    rest_noise_factor: float = 1.3
+    #: ... but never above this (a hand that never stops after its reach has no stillest moment)
+    rest_noise_max: float = 0.2
     #: the reach is the frame of largest hand-mask change (mean over ``reach_window`` frames) among
     #: frames whose hands do not touch the frame border (a hand entering the view changes a lot too)
     reach_window: int = 3
+    #: ... a hand that touches the border counts as entering only while it reaches less than this many px
+    #: (work resolution) into the view (0: any hand touching the border is entering)
+    enter_depth_px: int = 40
     #: a reach weaker than this (XOR over union) is no reach: fall back to the object's motion onset
     min_reach_change: float = 0.2
     #: other local maxima of the change reaching this share of the largest are reaches too; they are
     #: tried, strongest first (at most ``max_reaches``), until one ends next to an object that was moved
     reach_rel: float = 0.7
     max_reaches: int = 3
+    #: the reaches are tried earliest first (``"first"``: a grasp comes before the object moves, and the
+    #: hand's rest after it has moved the object also ends next to a moved object) or strongest first
+    #: (``"strongest"``)
+    reach_order: str = "first"
     # --- the object at rest (with a rest onset): seen in a reference frame before the hand reaches it
     #: the reference frame is the latest one before the onset whose hand lies farther than this (px,
     #: work resolution) from the hand at the onset
@@ -157,6 +245,10 @@ class BuiltinDetectorConfig:
     min_side_frames: int = 3
     #: after the onset, a hand stays in contact while its box overlaps the object box grown by this share
     contact_box_grow: float = 0.2
+    #: ... and only through its first run of contact frames (gaps of up to ``single_grasp_gap`` frames
+    #: bridged): the clip path finds one grasp (False: every frame whose boxes overlap after the onset)
+    single_grasp: bool = True
+    single_grasp_gap: int = 5
     # --- long recordings (builtin_stream): the clip path runs on bounded spans of hand activity
     #: a source of at most this many frames is one span (a clip is detected as ``detect`` does); a
     #: longer hand episode is cut into spans of this many frames

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field
 
 from abc_memory.synth import objects as O
 from abc_memory.synth.hand import HandConfig
+from abc_memory.synth.look import LookConfig
 
 FORMATS = ("mp4", "frames", "mcap")
 CLIP_STREAM = 1  # seed stream of clip instances; scenes use another (see scenes.SCENE_STREAM)
@@ -71,6 +72,8 @@ class ClipConfig:
     light_diffuse: tuple[float, float] = (0.35, 0.6)
     light_specular: tuple[float, float] = (0.05, 0.3)
     hand: HandConfig = field(default_factory=HandConfig)
+    # the person's skin (optical model), the scene's illuminant, materials and the skin-like share
+    look: LookConfig = field(default_factory=LookConfig)
     realism: RealismConfig = field(default_factory=RealismConfig)
 
     def __post_init__(self) -> None:

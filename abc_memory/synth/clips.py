@@ -1,7 +1,9 @@
 """Synthetic egocentric hand-object clips with ground truth (PyBullet TinyRenderer).
 
 One clip: a textured table (and a wall behind it), one target object and a few
-distractors, varied lighting, a skin-coloured articulated hand that enters the
+distractors, varied lighting (a warm to cool illuminant per clip, as the camera
+records it after a partial white balance), a hand whose skin comes from an optical
+skin model (light to dark; :mod:`abc_memory.synth.skin_optics`) that enters the
 view, approaches without covering the target (>= ~0.7 s at the default 3 s),
 closes its fingers on the affordance part (first contact frame F_j), then moves
 the object a little (portable) or pulls it (drawer slides, door swings). The
@@ -14,7 +16,9 @@ Layout of ``OUT/<category>/<clip_id>/`` (the contract other parts read):
   (``foxglove.CompressedImage`` JSON on ``/camera/image``, per-frame JSON on ``/ground_truth``)
 * ``detections.jsonl`` (``FrameDetections.to_line()``, 0-based, every frame) and
   ``detections.pkl`` (EPIC-KITCHENS-100 HOA pickle, normalised boxes, 1-based)
-* ``gt.json`` (clip meta), ``gt_frames.jsonl`` (one line per frame)
+* ``gt.json`` (clip meta; ``look``: the skin tone and its ITA°, the illuminant, whether the clip is
+  skin-like and which parts are: ``table``, ``object``, ``sleeve``, ``distractor``, see
+  :mod:`abc_memory.synth.look`), ``gt_frames.jsonl`` (one line per frame)
 * ``masks.npz``: uint8 0/1 arrays ``object``, ``affordance``, ``hand`` of shape
   (T, H, W), written with fixed zip timestamps (byte-deterministic); read with
   :func:`abc_memory.synth.gt.load_clip_gt`.
@@ -70,7 +74,7 @@ class ClipWorld:
         self.cid = p.connect(p.DIRECT)
         kw = {"physicsClientId": self.cid}
         tp = config.texture_px
-        table_tex = save_texture(make_texture(rng, tp, tp), tmp / "table.png")
+        table_tex = save_texture(make_texture(rng, tp, tp, colours=plan.table_colours), tmp / "table.png")
         wall_tex = save_texture(make_texture(rng, tp // 2, tp // 4, density=0.8), tmp / "wall.png")
         c = plan.obj_pose[:3, 3]
         x0, x1, y0, y1 = c[0] - 1.5, c[0] + 2.5, c[1] - 2.5, c[1] + 2.5
@@ -166,6 +170,7 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
     plan = plan_clip(category, seed, config)
     rng = np.random.default_rng([seed, 7])
     real = realism_state(config.n_frames, config.fps, rng, config.realism)
+    real["cast"] = plan.look.illuminant.cast
     clip_dir.mkdir(parents=True, exist_ok=True)
     W, H, n = config.width, config.height, config.n_frames
     masks = {k: np.zeros((n, H, W), np.uint8) for k in ("object", "affordance", "hand")}
@@ -284,6 +289,7 @@ def render_clip(category: str, seed: int, clip_dir: Path, clip_id: str, formats=
         },
         "hand": hm.to_json(),
         "light": plan.light,
+        "look": plan.look_meta,
         "distractors": [{"category": d.category, "position": _r3(T[:3, 3])} for d, T in plan.distractors],
         "formats": [f for f in FORMATS if f in formats],
         "files": {"masks": "masks.npz", "frames": "frames/frame_{:010d}.jpg (1-based)"},
@@ -315,7 +321,7 @@ def render_idle(category: str, seed: int, n: int, config: ClipConfig = ClipConfi
     rng = np.random.default_rng([seed, 11])
     real = {**realism_state(n, config.fps, rng, config.realism), "gamma": clip_real["gamma"],
             "sigma": clip_real["sigma"], "gain": [clip_real["gain"][0]] * n,
-            "jpeg_quality": clip_real["jpeg_quality"]}
+            "jpeg_quality": clip_real["jpeg_quality"], "cast": plan.look.illuminant.cast}
     frames, boxes = [], []
     with tempfile.TemporaryDirectory(prefix="robo_abc_idle_") as tmp:
         world = ClipWorld(plan, config, np.random.default_rng([seed, 3]), Path(tmp))

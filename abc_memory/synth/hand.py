@@ -1,5 +1,8 @@
 """An articulated, skin-coloured hand (palm, four 3-phalanx fingers, a 3-link thumb, wrist, sleeve).
 
+Its skin colour comes from the generator's optical skin model (:mod:`abc_memory.synth.skin_optics`),
+its sleeve from a fabric palette (:mod:`abc_memory.synth.materials`).
+
 Palm frame: origin at the palm centre, x from the wrist to the knuckles, z out of
 the palm (towards what it holds), y = z x x (the little-finger side of a right
 hand; a left hand is the mirror image, thumb on +y). Fingers flex about -y, so a
@@ -15,13 +18,12 @@ hand mask is the palm (base, link -1) plus every link but the sleeve.
 
 from __future__ import annotations
 
-import colorsys
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from abc_memory.synth.objects import is_skin_like, matrix_to_quat, quat_to_matrix
+from abc_memory.synth.objects import matrix_to_quat, quat_to_matrix
 
 
 @dataclass(frozen=True)
@@ -119,20 +121,16 @@ class HandModel:
 
 
 def skin_tone(rng: np.random.Generator) -> tuple[float, float, float, float]:
-    """A skin colour from light to dark that a YCrCb skin detector accepts."""
-    for _ in range(200):
-        h = rng.uniform(0.02, 0.075)
-        s = rng.uniform(0.3, 0.6)
-        v = rng.uniform(0.6, 0.97)
-        rgb = colorsys.hsv_to_rgb(h, s, v)
-        if is_skin_like(rgb, margin=-8.0):
-            return (round(rgb[0], 4), round(rgb[1], 4), round(rgb[2], 4), 1.0)
-    return (0.86, 0.62, 0.5, 1.0)
+    """A skin albedo (RGBA) from the optical skin model, light to dark, under neutral daylight."""
+    from abc_memory.synth import skin_optics as SO
+
+    rgb = SO.skin_albedo(SO.sample_skin(rng), SO.make_illuminant(6500.0, 1.0))
+    return (round(rgb[0], 4), round(rgb[1], 4), round(rgb[2], 4), 1.0)
 
 
-def make_hand(rng: np.random.Generator, side: str = "right", config: HandConfig = HandConfig()) -> HandModel:
-    from abc_memory.synth.objects import non_skin_color
-
+def make_hand(rng: np.random.Generator, side: str = "right", config: HandConfig = HandConfig(),
+              skin: tuple[float, ...] | None = None, sleeve: tuple[float, ...] | None = None) -> HandModel:
+    """A hand of ``side``; ``skin`` / ``sleeve``: RGBA albedos (drawn from ``rng`` when not given)."""
     if side not in ("left", "right"):
         raise ValueError(f"hand side must be 'left' or 'right', got {side!r}")
     k = float(rng.uniform(*config.scale_range))
@@ -153,14 +151,21 @@ def make_hand(rng: np.random.Generator, side: str = "right", config: HandConfig 
     return HandModel(
         side=side,
         scale=k,
-        skin=skin_tone(rng),
-        sleeve=non_skin_color(rng, sat=(0.3, 0.9), val=(0.15, 0.7)),
+        skin=tuple(skin) if skin is not None else skin_tone(rng),
+        sleeve=tuple(sleeve) if sleeve is not None else _sleeve(rng),
         palm_half=tuple(v * k for v in config.palm_half),
         chains=tuple(chains),
         wrist_length=config.wrist_length * k,
         sleeve_length=config.sleeve_length,
         sleeve_radius=config.sleeve_radius * k,
     )
+
+
+def _sleeve(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    from abc_memory.synth.materials import away_from_skin
+
+    _, rgb = away_from_skin(("fabric",), rng)
+    return (round(rgb[0], 4), round(rgb[1], 4), round(rgb[2], 4), 1.0)
 
 
 def forward_kinematics(hand: HandModel, angles: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:

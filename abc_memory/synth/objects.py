@@ -21,12 +21,13 @@ pixel shows (``affordance_links``).
 
 from __future__ import annotations
 
-import colorsys
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from abc_memory.synth.materials import Painter
 
 SEEN_CATEGORIES = (
     "bottle",
@@ -49,45 +50,10 @@ UPRIGHT_CATEGORIES = ("bottle", "bowl", "cup", "mug", "wine_glass", "pan", "fris
 FRANKA_MAX_OPENING_M = 0.08
 SHAPES = ("box", "cylinder", "capsule", "sphere")
 
-# Skin detectors (and the memory builder's skin sampler) use a YCrCb box like this one;
-# object and table colours are kept out of it so that skin pixels are the hand's.
-SKIN_CR = (133.0, 173.0)
-SKIN_CB = (77.0, 127.0)
-
-
-def ycrcb(rgb: tuple[float, float, float]) -> tuple[float, float, float]:
-    """ITU-R BT.601 YCrCb (as OpenCV computes it) of an RGB colour in [0, 1]."""
-    r, g, b = (255.0 * c for c in rgb)
-    y = 0.299 * r + 0.587 * g + 0.114 * b
-    return y, (r - y) * 0.713 + 128.0, (b - y) * 0.564 + 128.0
-
-
-def is_skin_like(rgb: tuple[float, float, float], margin: float = 6.0,
-                 shades: tuple[float, ...] = (1.0,)) -> bool:
-    """Whether a YCrCb skin box takes ``rgb`` (or any of its ``shades``: shading pulls Cr/Cb towards 128)."""
-    for k in shades:
-        _, cr, cb = ycrcb(tuple(min(1.0, c * k) for c in rgb))
-        if SKIN_CR[0] - margin <= cr <= SKIN_CR[1] + margin and SKIN_CB[0] - margin <= cb <= SKIN_CB[1] + margin:
-            return True
-    return False
-
-
-SHADES = (0.3, 0.45, 0.6, 0.8, 1.0, 1.2)
-
-
-def non_skin_color(rng: np.random.Generator, sat=(0.35, 0.95), val=(0.25, 0.95)) -> tuple[float, ...]:
-    """A random colour a skin detector would not take for skin."""
-    for _ in range(100):
-        h = float(rng.uniform(0, 1))
-        rgb = colorsys.hsv_to_rgb(h, float(rng.uniform(*sat)), float(rng.uniform(*val)))
-        if not is_skin_like(rgb, shades=SHADES):
-            return (round(rgb[0], 4), round(rgb[1], 4), round(rgb[2], 4), 1.0)
-    return (0.2, 0.3, 0.8, 1.0)
-
-
-def grey(rng: np.random.Generator, lo=0.55, hi=0.85) -> tuple[float, ...]:
-    v = round(float(rng.uniform(lo, hi)), 4)
-    return (v, v, round(min(1.0, v * 1.04), 4), 1.0)
+# Colours come from materials (abc_memory.synth.materials): every builder paints its parts through the
+# builder's Painter, whose draws have their own seed stream (PAINT_STREAM), so an instance's shape does
+# not depend on its colours and a scene can make a part skin-like without changing the object.
+PAINT_STREAM = 5
 
 
 # --------------------------------------------------------------------------------------- geometry
@@ -336,8 +302,9 @@ def round_tree(v):
 class _Builder:
     """Collects parts; assigns masses from a density per part so totals are realistic."""
 
-    def __init__(self) -> None:
+    def __init__(self, paint: Painter) -> None:
         self.parts: list[Part] = []
+        self.paint = paint
 
     def add(self, name, shape, size, pos, orn=(0, 0, 0, 1), color=(0.5, 0.5, 0.5, 1), density=700.0,
             role="object", joint=None, axis: str | None = None) -> None:
@@ -369,33 +336,35 @@ def _u(rng, lo, hi) -> float:
 
 def _bottle(b: _Builder, rng):
     r, h = _u(rng, 0.028, 0.036), _u(rng, 0.16, 0.23)
-    col = non_skin_color(rng, val=(0.3, 0.9))
+    col = b.paint("held", ("plastic", "glass"), val=(0.3, 0.9))
     b.add("body", "cylinder", (r, h), (0, 0, h / 2), color=col, density=450)
     sh = _u(rng, 0.02, 0.035)
     b.add("shoulder", "cylinder", (r * 0.72, sh), (0, 0, h + sh / 2), color=col, density=300)
     nr, nh = _u(rng, 0.011, 0.015), _u(rng, 0.035, 0.06)
     b.add("neck", "cylinder", (nr, nh), (0, 0, h + sh + nh / 2), color=col, density=300)
-    b.add("cap", "cylinder", (nr + 0.002, 0.016), (0, 0, h + sh + nh + 0.008), color=non_skin_color(rng))
+    b.add("cap", "cylinder", (nr + 0.002, 0.016), (0, 0, h + sh + nh + 0.008), color=b.paint("cap", ("plastic",)))
     # the label is part of the body people hold (same part name: it counts in the affordance mask)
-    b.add("body", "cylinder", (r + 0.0015, h * 0.35), (0, 0, h * 0.5), color=non_skin_color(rng), density=50)
+    b.add("body", "cylinder", (r + 0.0015, h * 0.35), (0, 0, h * 0.5), color=b.paint("held_label", ("paper", "plastic")),
+          density=50)
     return "body", {"center": [0, 0, h * 0.5], "axis": [0, 0, 1], "radius": r + 0.0015, "length": h * 0.8,
                     "mode": "side"}
 
 
 def _cup(b: _Builder, rng):
     r, h = _u(rng, 0.03, 0.038), _u(rng, 0.08, 0.11)
-    col = non_skin_color(rng, val=(0.4, 0.95))
+    col = b.paint("held", ("ceramic", "plastic", "paper"), val=(0.4, 0.95))
     b.add("body", "cylinder", (r, h), (0, 0, h / 2), color=col, density=250)
     b.add("inside", "cylinder", (r * 0.88, 0.002), (0, 0, h + 0.0005), color=(0.12, 0.1, 0.1, 1), density=10)
     # a decorative band on the body: same part name, so it counts in the affordance mask
-    b.add("body", "cylinder", (r + 0.0015, h * 0.25), (0, 0, h * 0.45), color=non_skin_color(rng), density=20)
+    b.add("body", "cylinder", (r + 0.0015, h * 0.25), (0, 0, h * 0.45), color=b.paint("held_band", ("paper", "plastic")),
+          density=20)
     return "body", {"center": [0, 0, h * 0.45], "axis": [0, 0, 1], "radius": r + 0.0015, "length": h * 0.8,
                     "mode": "side"}
 
 
 def _mug(b: _Builder, rng):
     r, h = _u(rng, 0.035, 0.045), _u(rng, 0.08, 0.10)
-    col = non_skin_color(rng, val=(0.35, 0.95))
+    col = b.paint("held", ("ceramic",))
     b.add("body", "cylinder", (r, h), (0, 0, h / 2), color=col, density=900)
     b.add("inside", "cylinder", (r * 0.85, 0.002), (0, 0, h + 0.0005), color=(0.1, 0.08, 0.06, 1), density=10)
     t, reach, hh = _u(rng, 0.006, 0.008), _u(rng, 0.022, 0.03), h * _u(rng, 0.55, 0.7)
@@ -412,7 +381,8 @@ def _wine_glass(b: _Builder, rng):
     col = (0.75, 0.85, 0.9, 1.0)
     br, sr, sl = _u(rng, 0.03, 0.038), _u(rng, 0.0045, 0.006), _u(rng, 0.07, 0.09)
     b.add("base", "cylinder", (br, 0.006), (0, 0, 0.003), color=col, density=2500)
-    b.add("stem", "cylinder", (sr, sl), (0, 0, 0.006 + sl / 2), color=grey(rng, 0.7, 0.9), density=2500)
+    b.add("stem", "cylinder", (sr, sl), (0, 0, 0.006 + sl / 2), color=b.paint("held", ("steel",), val=(0.7, 0.9)),
+          density=2500)
     gr, gh = _u(rng, 0.034, 0.042), _u(rng, 0.06, 0.08)
     z0 = 0.006 + sl
     b.add("bowl", "sphere", (gr * 0.85,), (0, 0, z0 + gr * 0.6), color=col, density=150)
@@ -425,7 +395,7 @@ def _wine_glass(b: _Builder, rng):
 
 def _bowl(b: _Builder, rng):
     rb, rt, h = _u(rng, 0.04, 0.05), _u(rng, 0.07, 0.085), _u(rng, 0.045, 0.065)
-    col = non_skin_color(rng, val=(0.45, 0.95))
+    col = b.paint("held", ("ceramic", "plastic", "wood"), val=(0.45, 0.95))
     b.add("bottom", "cylinder", (rb, 0.008), (0, 0, 0.004), color=col, density=900)
     n, th = 14, 0.004
     tilt = math.atan2(rt - rb, h)
@@ -437,21 +407,22 @@ def _bowl(b: _Builder, rng):
         b.add("side", "box", (th, seg, h / 2 / math.cos(tilt) * 0.98), (rm * math.cos(a), rm * math.sin(a), h / 2),
               orn, col, 900)
     b.ring("side", (0, 0, h), rt, 0.006, n, col, 900)
-    b.add("inside", "cylinder", (rb * 0.95, 0.002), (0, 0, 0.0085), color=(0.85, 0.85, 0.8, 1), density=10)
+    b.add("inside", "cylinder", (rb * 0.95, 0.002), (0, 0, 0.0085), color=b.paint("inside", ("enamel",)),
+          density=10)
     return "side", {"center": [-rt, 0, h - 0.004], "axis": [0, 1, 0], "radius": 0.008, "length": 0.07,
                     "mode": "top", "rim_radius": rt}
 
 
 def _drawer(b: _Builder, rng):
     w, d, hgt = _u(rng, 0.28, 0.38), _u(rng, 0.22, 0.3), _u(rng, 0.13, 0.18)
-    wood = non_skin_color(rng, sat=(0.2, 0.5), val=(0.3, 0.6))
+    wood = b.paint("support", ("wood", "paint"), sat=(0.2, 0.5), val=(0.3, 0.6))
     t = 0.012
     b.add("cabinet", "box", (d / 2, w / 2, t / 2), (0, 0, t / 2), color=wood, role="support")
     b.add("cabinet", "box", (d / 2, w / 2, t / 2), (0, 0, hgt - t / 2), color=wood, role="support")
     for s in (-1, 1):
         b.add("cabinet", "box", (d / 2, t / 2, hgt / 2), (0, s * (w / 2 - t / 2), hgt / 2), color=wood, role="support")
     b.add("cabinet", "box", (t / 2, w / 2, hgt / 2), (-d / 2 + t / 2, 0, hgt / 2), color=wood, role="support")
-    front = non_skin_color(rng, val=(0.4, 0.9))
+    front = b.paint("front", ("wood", "paint"), val=(0.4, 0.9))
     fz = hgt / 2
     b.add("front", "box", (0.009, w / 2 - t - 0.002, hgt / 2 - t - 0.002), (d / 2 - 0.009, 0, fz), color=front,
           density=600, joint="slide")
@@ -459,7 +430,7 @@ def _drawer(b: _Builder, rng):
         b.add("drawer_box", "box", (d * 0.4, 0.004, hgt * 0.3), (d / 2 - 0.018 - d * 0.4, s * (w / 2 - t - 0.008),
               fz - hgt * 0.1), color=front, density=600, joint="slide")
     hl, hr, so = _u(rng, 0.08, 0.12), _u(rng, 0.006, 0.008), _u(rng, 0.022, 0.03)
-    hcol = non_skin_color(rng, sat=(0.0, 0.2), val=(0.15, 0.35))
+    hcol = b.paint("held", ("steel", "rubber", "wood"), sat=(0.0, 0.2), val=(0.15, 0.35))
     hx = d / 2 + so
     b.add("handle", "capsule", (hr, hl), (hx, 0, fz), color=hcol, density=2000, joint="slide", axis="y")
     for s in (-1, 1):
@@ -474,8 +445,8 @@ def _drawer(b: _Builder, rng):
 
 def _door_handle(b: _Builder, rng):
     w, hgt, t = _u(rng, 0.32, 0.42), _u(rng, 0.38, 0.5), 0.025
-    wood = non_skin_color(rng, sat=(0.2, 0.6), val=(0.35, 0.75))
-    frame = non_skin_color(rng, sat=(0.0, 0.3), val=(0.5, 0.9))
+    wood = b.paint("support", ("wood", "paint"), sat=(0.2, 0.6), val=(0.35, 0.75))
+    frame = b.paint("frame", ("paint",), sat=(0.0, 0.3), val=(0.5, 0.9))
     b.add("frame", "box", (0.06, w / 2 + 0.05, 0.01), (-0.02, 0, 0.01), color=frame, role="support")
     for s in (-1, 1):
         b.add("frame", "box", (0.02, 0.02, hgt / 2), (-0.01, s * (w / 2 + 0.022), 0.02 + hgt / 2), color=frame,
@@ -485,7 +456,7 @@ def _door_handle(b: _Builder, rng):
     b.add("door", "box", (t / 2, w / 2 - 0.002, hgt / 2), (0, 0, zc), color=wood, role="support", joint="hinge")
     hz = 0.02 + hgt * _u(rng, 0.45, 0.55)
     hy = -w / 2 + _u(rng, 0.06, 0.08)
-    metal = grey(rng, 0.55, 0.8)
+    metal = b.paint("held", ("steel",), val=(0.55, 0.8))
     b.add("rosette", "cylinder", (0.024, 0.01), (t / 2 + 0.005, hy, hz), color=metal, density=3000, joint="hinge",
           axis="x")
     nk = _u(rng, 0.035, 0.05)
@@ -502,9 +473,9 @@ def _door_handle(b: _Builder, rng):
 
 
 def _fork(b: _Builder, rng):
-    col = grey(rng, 0.6, 0.85)
+    col = b.paint("metal", ("steel",), val=(0.6, 0.85))
     hl, hw, th = _u(rng, 0.09, 0.11), _u(rng, 0.008, 0.011), 0.004
-    hcol = non_skin_color(rng) if rng.uniform() < 0.5 else col
+    hcol = b.paint("held", ("plastic", "wood", "steel"), val=(0.6, 0.85))
     b.add("handle", "box", (hl / 2, hw, th), (-hl / 2, 0, th), color=hcol, density=5000)
     nl = 0.04
     b.add("neck", "box", (nl / 2, 0.005, 0.002), (nl / 2, 0, 0.003), color=col, density=7800)
@@ -519,17 +490,19 @@ def _fork(b: _Builder, rng):
 
 def _knife(b: _Builder, rng):
     hl, hw, hh = _u(rng, 0.1, 0.12), _u(rng, 0.009, 0.012), _u(rng, 0.006, 0.008)
-    b.add("handle", "box", (hl / 2, hw, hh), (-hl / 2, 0, hh), color=non_skin_color(rng, val=(0.1, 0.5)),
-          density=1200)
+    b.add("handle", "box", (hl / 2, hw, hh), (-hl / 2, 0, hh), color=b.paint("held", ("plastic", "wood", "rubber"),
+          val=(0.1, 0.5)), density=1200)
     bl, bw = _u(rng, 0.12, 0.19), _u(rng, 0.011, 0.016)
-    b.add("blade", "box", (bl / 2, bw, 0.0012), (bl / 2, bw * 0.25, 0.0012), color=grey(rng, 0.7, 0.9), density=7800)
-    b.add("bolster", "box", (0.006, hw * 1.05, hh * 0.9), (0.006, 0, hh), color=grey(rng), density=7800)
+    b.add("blade", "box", (bl / 2, bw, 0.0012), (bl / 2, bw * 0.25, 0.0012), color=b.paint("blade", ("steel",), val=(0.7, 0.9)),
+          density=7800)
+    b.add("bolster", "box", (0.006, hw * 1.05, hh * 0.9), (0.006, 0, hh), color=b.paint("bolster", ("steel",)),
+          density=7800)
     return "handle", {"center": [-hl * 0.5, 0, hh], "axis": [1, 0, 0], "radius": hw, "length": hl, "mode": "top"}
 
 
 def _scissors(b: _Builder, rng):
-    col = non_skin_color(rng, sat=(0.6, 1.0), val=(0.4, 0.9))
-    metal = grey(rng, 0.65, 0.88)
+    col = b.paint("held", ("plastic",), sat=(0.6, 1.0), val=(0.4, 0.9))
+    metal = b.paint("blade", ("steel",), val=(0.65, 0.88))
     bl = _u(rng, 0.08, 0.1)
     z = 0.004
     for s in (-1, 1):
@@ -548,34 +521,37 @@ def _long_handle_tool(b: _Builder, rng, hl, hr, hcol, density=700):
 
 def _axe(b: _Builder, rng):
     hl, hr = _u(rng, 0.35, 0.45), _u(rng, 0.013, 0.017)
-    hcol = non_skin_color(rng, sat=(0.5, 0.9), val=(0.2, 0.45))
+    hcol = b.paint("held", ("wood", "plastic", "rubber"), sat=(0.5, 0.9), val=(0.2, 0.45))
     _long_handle_tool(b, rng, hl, hr, hcol)
     hw, hy = _u(rng, 0.11, 0.15), 0.02
-    b.add("head", "box", (0.03, hw / 2, 0.012), (0.0, hy, 0.012), color=grey(rng, 0.4, 0.6), density=3500)
-    b.add("edge", "box", (0.035, 0.008, 0.008), (0.0, hy + hw / 2, 0.008), color=grey(rng, 0.8, 0.95), density=3500)
+    b.add("head", "box", (0.03, hw / 2, 0.012), (0.0, hy, 0.012), color=b.paint("head", ("steel",), val=(0.4, 0.6)),
+          density=3500)
+    b.add("edge", "box", (0.035, 0.008, 0.008), (0.0, hy + hw / 2, 0.008), color=b.paint("edge", ("steel",), val=(0.8, 0.95)),
+          density=3500)
     return "handle", {"center": [-hl * 0.72, 0, hr], "axis": [1, 0, 0], "radius": hr, "length": hl * 0.5,
                       "mode": "top"}
 
 
 def _hammer(b: _Builder, rng):
     hl, hr = _u(rng, 0.22, 0.3), _u(rng, 0.012, 0.015)
-    hcol = non_skin_color(rng, val=(0.15, 0.6))
+    hcol = b.paint("held", ("wood", "rubber", "plastic"), val=(0.15, 0.6))
     b.add("handle", "capsule", (hr, hl), (-hl / 2, 0, 0.016), color=hcol, density=700, axis="x")
     hw = _u(rng, 0.09, 0.12)
-    b.add("head", "box", (0.016, hw / 2, 0.016), (0.012, 0.01, 0.016), color=grey(rng, 0.35, 0.6), density=7800)
-    b.add("face", "cylinder", (0.014, 0.02), (0.012, 0.01 - hw / 2 - 0.01, 0.016), color=grey(rng, 0.7, 0.9),
+    b.add("head", "box", (0.016, hw / 2, 0.016), (0.012, 0.01, 0.016), color=b.paint("head", ("steel",), val=(0.35, 0.6)),
+          density=7800)
+    b.add("face", "cylinder", (0.014, 0.02), (0.012, 0.01 - hw / 2 - 0.01, 0.016), color=b.paint("face", ("steel",), val=(0.7, 0.9)),
           density=7800, axis="y")
     return "handle", {"center": [-hl * 0.62, 0, 0.016], "axis": [1, 0, 0], "radius": hr, "length": hl * 0.6,
                       "mode": "top"}
 
 
 def _baseball_bat(b: _Builder, rng):
-    col = non_skin_color(rng, sat=(0.4, 0.9), val=(0.2, 0.6)) if rng.uniform() < 0.6 else grey(rng, 0.5, 0.8)
+    col = b.paint("body", ("wood", "plastic", "steel"), sat=(0.4, 0.9), val=(0.2, 0.6))
     rb = _u(rng, 0.029, 0.033)
     L1, L2, L3 = _u(rng, 0.26, 0.3), 0.2, _u(rng, 0.28, 0.32)
     z = rb
     b.add("knob", "cylinder", (0.022, 0.012), (-L1 - 0.006, 0, z), color=col, density=700, axis="x")
-    b.add("handle", "cylinder", (0.013, L1), (-L1 / 2, 0, z), color=non_skin_color(rng, val=(0.1, 0.4)),
+    b.add("handle", "cylinder", (0.013, L1), (-L1 / 2, 0, z), color=b.paint("held", ("rubber", "fabric", "wood"), val=(0.1, 0.4)),
           density=700, axis="x")
     b.add("taper", "cylinder", (0.021, L2), (L2 / 2, 0, z), color=col, density=700, axis="x")
     b.add("barrel", "capsule", (rb, L3), (L2 + L3 / 2, 0, z), color=col, density=500, axis="x")
@@ -586,11 +562,12 @@ def _baseball_bat(b: _Builder, rng):
 def _badminton_racket(b: _Builder, rng):
     gl, gr = _u(rng, 0.1, 0.12), _u(rng, 0.012, 0.014)
     z = gr
-    b.add("handle", "cylinder", (gr, gl), (-gl / 2, 0, z), color=non_skin_color(rng, val=(0.2, 0.8)), density=600,
-          axis="x")
+    b.add("handle", "cylinder", (gr, gl), (-gl / 2, 0, z), color=b.paint("held", ("rubber", "fabric", "plastic"), val=(0.2, 0.8)),
+          density=600, axis="x")
     sl = _u(rng, 0.2, 0.25)
-    col = non_skin_color(rng, sat=(0.6, 1.0))
-    b.add("shaft", "cylinder", (0.0035, sl), (sl / 2, 0, z), color=grey(rng, 0.3, 0.5), density=1500, axis="x")
+    col = b.paint("frame", ("plastic",), sat=(0.6, 1.0))
+    b.add("shaft", "cylinder", (0.0035, sl), (sl / 2, 0, z), color=b.paint("shaft", ("steel",), val=(0.3, 0.5)),
+          density=1500, axis="x")
     ax, ay = _u(rng, 0.11, 0.125), _u(rng, 0.085, 0.095)
     b.ring("frame", (sl + ax, 0, z), 1.0, 0.0045, 14, col, 1500, scale=(ax, ay))
     b.add("strings", "box", (ax * 0.7, ay * 0.7, 0.0006), (sl + ax, 0, z), color=(0.92, 0.92, 0.9, 1), density=300)
@@ -604,14 +581,14 @@ def _frisbee(b: _Builder, rng):
     inside the cavity. (A disc lying dome-up rests on its rim's edge and has no pinchable
     rim from above.) Proportions of a 21-26 cm disc: 3 cm deep, wall 3 mm, lip 7 mm thick."""
     R = _u(rng, 0.105, 0.13)
-    col = non_skin_color(rng, sat=(0.6, 1.0), val=(0.5, 1.0))
+    col = b.paint("held", ("plastic",), sat=(0.6, 1.0), val=(0.5, 1.0))
     # the dome's crown (the lowest point, upside down) and the flight plate above it
     crown_h, plate_t = _u(rng, 0.004, 0.006), 0.003
     b.add("dome", "cylinder", (R * 0.45, crown_h), (0, 0, crown_h / 2), color=col, density=600)
     b.add("dome", "cylinder", (R * 0.75, 0.002), (0, 0, crown_h + 0.001), color=col, density=600)
     z_plate = crown_h + 0.002
     b.add("plate", "cylinder", (R - 0.003, plate_t), (0, 0, z_plate + plate_t / 2), color=col, density=600)
-    b.add("logo", "cylinder", (R * 0.35, 0.0008), (0, 0, z_plate + plate_t + 0.0004), color=non_skin_color(rng),
+    b.add("logo", "cylinder", (R * 0.35, 0.0008), (0, 0, z_plate + plate_t + 0.0004), color=b.paint("logo", ("paper",)),
           density=600)
     # the rim wall: tangent slabs around the circle (overlapping), then the rolled lip on top
     n, th = 20, 0.0015
@@ -633,12 +610,13 @@ def _frisbee(b: _Builder, rng):
 
 def _pen(b: _Builder, rng):
     L, r = _u(rng, 0.12, 0.14), _u(rng, 0.0045, 0.006)
-    col = non_skin_color(rng)
+    col = b.paint("body", ("plastic",))
     b.add("barrel", "capsule", (r, L * 0.6), (L * 0.2, 0, r), color=col, density=1200, axis="x")
-    b.add("grip", "cylinder", (r + 0.001, L * 0.3), (-L * 0.25, 0, r), color=non_skin_color(rng, val=(0.1, 0.5)),
+    b.add("grip", "cylinder", (r + 0.001, L * 0.3), (-L * 0.25, 0, r), color=b.paint("held", ("rubber", "plastic"), val=(0.1, 0.5)),
           density=1200, axis="x")
-    b.add("tip", "capsule", (0.002, 0.012), (-L * 0.42, 0, r), color=grey(rng, 0.7, 0.9), density=7800, axis="x")
-    b.add("clip", "box", (L * 0.12, 0.0015, 0.001), (L * 0.35, 0, 2 * r + 0.001), color=grey(rng, 0.6, 0.9),
+    b.add("tip", "capsule", (0.002, 0.012), (-L * 0.42, 0, r), color=b.paint("tip", ("steel",), val=(0.7, 0.9)),
+          density=7800, axis="x")
+    b.add("clip", "box", (L * 0.12, 0.0015, 0.001), (L * 0.35, 0, 2 * r + 0.001), color=b.paint("clip", ("steel",), val=(0.6, 0.9)),
           density=7800)
     return "grip", {"center": [-L * 0.25, 0, r], "axis": [1, 0, 0], "radius": r + 0.003, "length": L * 0.3,
                     "mode": "top"}
@@ -646,7 +624,7 @@ def _pen(b: _Builder, rng):
 
 def _toothbrush(b: _Builder, rng):
     hl = _u(rng, 0.12, 0.14)
-    col = non_skin_color(rng, sat=(0.6, 1.0))
+    col = b.paint("held", ("plastic",), sat=(0.6, 1.0))
     b.add("handle", "capsule", (0.007, hl), (-hl / 2, 0, 0.007), color=col, density=1100, axis="x")
     b.add("neck", "capsule", (0.0035, 0.035), (0.02, 0, 0.006), color=col, density=1100, axis="x")
     b.add("head", "box", (0.013, 0.0055, 0.0025), (0.052, 0, 0.005), color=col, density=1100)
@@ -657,12 +635,13 @@ def _toothbrush(b: _Builder, rng):
 
 def _pan(b: _Builder, rng):
     R, h = _u(rng, 0.1, 0.13), _u(rng, 0.035, 0.05)
-    col = grey(rng, 0.15, 0.35)
+    col = b.paint("body", ("steel",), val=(0.15, 0.35))
     b.add("body", "cylinder", (R, h), (0, 0, h / 2), color=col, density=900)
-    b.add("inside", "cylinder", (R * 0.9, 0.002), (0, 0, h + 0.0005), color=grey(rng, 0.08, 0.18), density=10)
+    b.add("inside", "cylinder", (R * 0.9, 0.002), (0, 0, h + 0.0005), color=b.paint("inside", ("steel",), val=(0.08, 0.18)),
+          density=10)
     hl, hr = _u(rng, 0.15, 0.2), _u(rng, 0.011, 0.014)
     hz = h * 0.8
-    hcol = non_skin_color(rng, val=(0.1, 0.4))
+    hcol = b.paint("held", ("rubber", "plastic", "wood"), val=(0.1, 0.4))
     b.add("handle", "capsule", (hr, hl), (-(R + hl / 2 + 0.005), 0, hz), color=hcol, density=900, axis="x")
     return "handle", {"center": [-(R + hl * 0.6), 0, hz], "axis": [1, 0, 0], "radius": hr, "length": hl * 0.7,
                       "mode": "top"}
@@ -670,11 +649,13 @@ def _pan(b: _Builder, rng):
 
 def _spatula(b: _Builder, rng):
     hl, hr = _u(rng, 0.15, 0.2), _u(rng, 0.008, 0.011)
-    hcol = non_skin_color(rng, val=(0.1, 0.6))
+    hcol = b.paint("held", ("plastic", "wood", "rubber"), val=(0.1, 0.6))
     b.add("handle", "capsule", (hr, hl), (-hl / 2, 0, hr), color=hcol, density=900, axis="x")
-    b.add("neck", "box", (0.03, 0.006, 0.002), (0.03, 0, 0.004), color=grey(rng), density=3000)
+    b.add("neck", "box", (0.03, 0.006, 0.002), (0.03, 0, 0.004), color=b.paint("neck", ("steel",)),
+          density=3000)
     hw, hd = _u(rng, 0.03, 0.04), _u(rng, 0.035, 0.045)
-    b.add("head", "box", (hd, hw, 0.0018), (0.06 + hd, 0, 0.002), color=non_skin_color(rng), density=1500)
+    b.add("head", "box", (hd, hw, 0.0018), (0.06 + hd, 0, 0.002),
+          color=b.paint("head", ("plastic", "steel")), density=1500)
     return "handle", {"center": [-hl * 0.55, 0, hr], "axis": [1, 0, 0], "radius": hr + 0.002, "length": hl * 0.7,
                       "mode": "top"}
 
@@ -709,14 +690,25 @@ def check_category(category: str) -> str:
     return category
 
 
-def sample_object(category: str, rng: np.random.Generator | int) -> ObjectSpec:
-    """A new random instance of ``category`` (sizes, proportions, colours vary; sizes are metric)."""
+def sample_object(category: str, rng: np.random.Generator | int, skin_slots: tuple[str, ...] = (),
+                  skin_tone: tuple[float, float, float] | None = None, materials=None) -> ObjectSpec:
+    """A new random instance of ``category`` (sizes, proportions, colours vary; sizes are metric).
+
+    Colours come from materials (:class:`~abc_memory.synth.materials.Painter`, seeded by the instance
+    seed and ``PAINT_STREAM``): the colour slots named in ``skin_slots`` are painted near ``skin_tone``
+    (linear sRGB, D65), every other slot away from skin; the shape is the same either way. What each
+    slot was painted with is in ``extra["paint"]``.
+    """
+    from abc_memory.synth.materials import MaterialConfig
+
     check_category(category)
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(int(rng))
     instance_seed = int(rng.integers(0, 2**31 - 1))
     irng = np.random.default_rng(instance_seed)
-    b = _Builder()
+    painter = Painter(np.random.default_rng([instance_seed, PAINT_STREAM]), tuple(skin_slots),
+                      None if skin_tone is None else tuple(skin_tone), materials or MaterialConfig())
+    b = _Builder(painter)
     out = _BUILDERS[category](b, irng)
     joint = None
     if len(out) == 3:
@@ -739,6 +731,7 @@ def sample_object(category: str, rng: np.random.Generator | int) -> ObjectSpec:
         joint=joint,
         fixed=stationary,
         upright=category in UPRIGHT_CATEGORIES,
+        extra={"paint": painter.used},
     )
 
 

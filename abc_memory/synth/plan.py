@@ -8,10 +8,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from abc_memory.synth import materials as MT
 from abc_memory.synth import objects as O
+from abc_memory.synth import skin_optics as SO
 from abc_memory.synth.clip_config import DISTRACTOR_POOL, ClipConfig
 from abc_memory.synth.geometry import look_at, rot_z, slerp, smoothstep, transform
 from abc_memory.synth.hand import axis_rotation, close_on_bar, make_hand
+from abc_memory.synth.look import Look, object_skin_slots, sample_look
 
 
 @dataclass
@@ -32,6 +35,11 @@ class ClipPlan:
     contact_frame: int
     light: dict
     hand: object  # HandModel
+    look: Look | None = None
+    # the table texture's colours when the table is skin-like: (palette, base colours); None: a print
+    table_colours: tuple | None = None
+    # what is skin-like in the clip and how each part was painted (gt.json "look")
+    look_meta: dict | None = None
 
 
 def place_target(spec: O.ObjectSpec, side_sign: float, rng) -> np.ndarray:
@@ -97,16 +105,26 @@ def grasp_frame(spec, obj_pose, mode_dir, side_sign, hand, hcfg, side_deg: float
 
 
 def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> ClipPlan:
+    lc = config.look
+    look = sample_look(seed, category, lc)
+    stationary = category in O.STATIONARY_CATEGORIES
     rng = np.random.default_rng(seed)
-    spec = O.sample_object(category, rng)
+    obj_slots = object_skin_slots(category, stationary) if "object" in look.skin_like_parts else ()
+    spec = O.sample_object(category, rng, obj_slots, look.tone, lc.materials)
     side = "left" if rng.uniform() < config.left_hand_prob else "right"
     s = 1.0 if side == "right" else -1.0  # +1: the hand comes from the camera's right (-y world)
-    hand = make_hand(rng, side, config.hand)
+    skin = SO.skin_albedo(look.skin, look.illuminant, lc.skin)
+    srng = look.paint_rng("sleeve")
+    if "sleeve" in look.skin_like_parts:
+        sleeve_mat, sleeve = MT.near_tone(lc.sleeve_materials, look.tone, srng, lc.materials)
+    else:
+        sleeve_mat, sleeve = MT.away_from_skin(lc.sleeve_materials, srng, lc.materials, val=(0.15, 0.7))
+    sleeve = tuple(round(float(c), 4) for c in sleeve) + (1.0,)
+    hand = make_hand(rng, side, config.hand, skin=tuple(round(c, 4) for c in skin) + (1.0,), sleeve=sleeve)
     obj_pose = place_target(spec, s, rng)
     c_w = obj_pose[:3, :3] @ np.array(spec.center()) + obj_pose[:3, 3]
 
     # camera: the viewer stands at -x looking along +x
-    stationary = category in O.STATIONARY_CATEGORIES
     E = extent(spec)
     th = math.tan(math.radians(config.vfov_deg) / 2)
     dist = float(np.clip(E / (th * config.view_fill), *config.camera_distance)) * rng.uniform(0.95, 1.08)
@@ -122,8 +140,10 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
     placed = [(c_w[:2], E)]
     n_d = int(rng.integers(config.n_distractors[0], config.n_distractors[1] + 1))
     pool = [c for c in DISTRACTOR_POOL if c != category]
+    skin_distractor = "distractor" in look.skin_like_parts  # the first distractor placed is skin-like
     for _ in range(n_d):
-        dspec = O.sample_object(pool[int(rng.integers(len(pool)))], rng)
+        dslots = ("*",) if skin_distractor else ()
+        dspec = O.sample_object(pool[int(rng.integers(len(pool)))], rng, dslots, look.tone, lc.materials)
         dE = extent(dspec)
         for _try in range(30):
             ang = rng.uniform(math.radians(-20), math.radians(150)) * s
@@ -136,6 +156,7 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
                 T = transform(R, np.array([pos[0], pos[1], 0.0]) - R @ np.array([dc[0], dc[1], 0.0]))
                 distractors.append((dspec, T))
                 placed.append((pos, dE))
+                skin_distractor = skin_distractor and not dslots
                 break
 
     # hand path
@@ -229,13 +250,36 @@ def plan_clip(category: str, seed: int, config: ClipConfig = ClipConfig()) -> Cl
         cams.append(C)
 
     ldir = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.8, 2.0)])
-    tint = rng.uniform(0.9, 1.0, size=3)
+    # the light's colour is the scene illuminant, applied to the whole frame as the camera records it
+    # (look.illuminant.cast, in realism): the renderer's own light stays white
     light = {
         "direction": [round(float(v), 4) for v in ldir / np.linalg.norm(ldir)],
-        "color": [round(float(v), 4) for v in tint / tint.max()],
+        "color": [1.0, 1.0, 1.0],
         "ambient": round(float(rng.uniform(*config.light_ambient)), 4),
         "diffuse": round(float(rng.uniform(*config.light_diffuse)), 4),
         "specular": round(float(rng.uniform(*config.light_specular)), 4),
     }
+    light["illuminant"] = look.illuminant.to_json()
+    table_colours, table_info = None, {"material": "print", "skin_like": False}
+    if "table" in look.skin_like_parts:
+        trng = look.paint_rng("table")
+        mat = lc.skin_like_table_materials[int(trng.integers(len(lc.skin_like_table_materials)))]
+        pal, base, table_info = MT.table_palette(trng, 24, tone=look.tone, material=mat, config=lc.materials)
+        table_colours = (pal, base)
+    d_skin = [d for d, _ in distractors if any(v.get("skin_like") for v in d.extra.get("paint", {}).values())]
+    realised = tuple(p for p in look.skin_like_parts if p != "distractor" or d_skin)
+    look_meta = {
+        "skin_like": bool(realised),
+        "skin_like_parts": list(realised),
+        "skin": look.skin.to_json(),
+        "skin_albedo": [round(c, 4) for c in skin],
+        "illuminant": look.illuminant.to_json(),
+        "table": table_info,
+        "sleeve": {"material": sleeve_mat, "skin_like": "sleeve" in realised, "srgb": list(sleeve[:3]),
+                   "delta_e": round(MT.tone_distance(sleeve[:3], look.tone, lc.materials), 2)},
+        "object": spec.extra.get("paint", {}),
+        "distractors": [d.category for d in d_skin],
+    }
     return ClipPlan(spec, obj_pose, distractors, side, palm_g, closed, palm_poses, closure, obj_poses, joint_q, cams,
-                    contact_frame if contact_frame is not None else n - 1, light, hand)
+                    contact_frame if contact_frame is not None else n - 1, light, hand, look, table_colours,
+                    look_meta)

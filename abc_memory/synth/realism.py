@@ -1,4 +1,5 @@
-"""Camera realism for synthetic clips: exposure drift, noise, motion blur and compression, seeded per clip."""
+"""Camera realism for synthetic clips: the illuminant's colour cast, exposure drift, noise, motion blur and
+compression, seeded per clip."""
 
 from __future__ import annotations
 
@@ -11,8 +12,12 @@ from abc_memory.synth.clip_config import RealismConfig
 
 def apply_realism(rgb: np.ndarray, t: int, rng: np.random.Generator, state: dict, cfg: RealismConfig,
                   fps: float) -> np.ndarray:
-    """Motion blur (some frames), exposure drift and jitter, gamma, sensor noise. Returns uint8 RGB."""
+    """Motion blur (some frames), the scene illuminant's cast (``state["cast"]``: linear RGB gains, as the
+    camera records the light after its white balance), exposure drift and jitter, gamma, sensor noise.
+    Returns uint8 RGB."""
     import cv2
+
+    from abc_memory.synth.skin_optics import decode_srgb, encode_srgb
 
     img = rgb
     if t in state["blurred"]:
@@ -23,10 +28,14 @@ def apply_realism(rgb: np.ndarray, t: int, rng: np.random.Generator, state: dict
             u = i - c
             k[int(round(c + u * math.sin(ang))), int(round(c + u * math.cos(ang)))] = 1.0
         img = cv2.filter2D(img, -1, k / k.sum(), borderType=cv2.BORDER_REFLECT)
-    # exposure gain and gamma as one lookup table, then additive sensor noise
-    lut = 255.0 * np.power(np.clip(np.arange(256, dtype=np.float64) * state["gain"][t] / 255.0, 0, 1),
-                           state["gamma"])
-    img = cv2.LUT(img, np.clip(lut + 0.5, 0, 255).astype(np.uint8)).astype(np.float32)
+    # the illuminant's cast (in linear light), exposure gain and gamma as one lookup table per channel,
+    # then additive sensor noise
+    cast = np.asarray(state.get("cast", (1.0, 1.0, 1.0)), np.float64)
+    x = decode_srgb(np.arange(256, dtype=np.float64) / 255.0)
+    lut = np.stack([255.0 * encode_srgb(x * c) for c in cast], axis=-1)
+    lut = 255.0 * np.power(np.clip(lut * state["gain"][t] / 255.0, 0, 1), state["gamma"])
+    lut = np.clip(lut + 0.5, 0, 255).astype(np.uint8).reshape(1, 256, 3)
+    img = cv2.LUT(np.ascontiguousarray(img), lut).astype(np.float32)
     img += rng.standard_normal(img.shape, dtype=np.float32) * state["sigma"]
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 

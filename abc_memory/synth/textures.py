@@ -1,33 +1,20 @@
 """Seeded procedural textures: strong, non-repetitive detail so ORB/SIFT homographies work.
 
-A texture is multi-octave value noise (low-frequency shading) overlaid with
-thousands of random shapes, strokes and glyphs at several scales, in colours a
-skin detector rejects (so the table never passes for a hand). Surfaces are
-textured quads with their own UVs (:func:`textured_quad`).
+A texture is multi-octave value noise (low-frequency shading) between two base colours, overlaid
+with thousands of random shapes, strokes and glyphs at several scales. Its colours come from
+:func:`abc_memory.synth.materials.table_palette`: busy prints in colours the generator's skin model
+does not call skin-like, or (a skin-like table) a wood, cork or cardboard surface near the clip's
+skin tone with its grain in lighter and darker shades. Surfaces are textured quads with their own
+UVs (:func:`textured_quad`).
 """
 
 from __future__ import annotations
 
-import colorsys
 from pathlib import Path
 
 import numpy as np
 
-from abc_memory.synth.objects import SHADES, is_skin_like
-
-
-def _palette(rng: np.random.Generator, n: int, base_hue: float, spread: float, sat=(0.1, 0.55)) -> list[tuple[int, int, int]]:
-    out: list[tuple[int, int, int]] = []
-    tries = 0
-    while len(out) < n:
-        tries += 1
-        if tries % 50 == 0:  # this hue has too little non-skin room: move away from it
-            base_hue = (base_hue + 0.17) % 1.0
-        h = (base_hue + rng.normal(0, spread)) % 1.0
-        rgb = colorsys.hsv_to_rgb(h, float(rng.uniform(*sat)), float(rng.uniform(0.15, 0.95)))
-        if not is_skin_like(rgb, margin=10.0, shades=SHADES):
-            out.append(tuple(int(255 * c) for c in rgb))
-    return out
+from abc_memory.synth.materials import table_palette
 
 
 def value_noise(rng: np.random.Generator, h: int, w: int, octaves: int = 5) -> np.ndarray:
@@ -46,13 +33,15 @@ def value_noise(rng: np.random.Generator, h: int, w: int, octaves: int = 5) -> n
 
 
 def make_texture(rng: np.random.Generator, width: int = 1024, height: int = 1024, density: float = 1.0,
-                 base_hue: float | None = None) -> np.ndarray:
-    """An RGB uint8 texture, deterministic in ``rng``."""
+                 base_hue: float | None = None, colours=None) -> np.ndarray:
+    """An RGB uint8 texture, deterministic in ``rng``; ``colours``: ``(palette, two base colours)`` (uint8
+    RGB tuples), else a print that is not skin-like (:func:`~abc_memory.synth.materials.table_palette`)."""
     import cv2
 
-    hue = float(rng.uniform(0, 1)) if base_hue is None else base_hue
-    pal = _palette(rng, 24, hue, 0.25)
-    base = _palette(rng, 2, hue, 0.05, sat=(0.05, 0.3))
+    if colours is None:
+        pal, base, _ = table_palette(rng, 24, base_hue=base_hue)
+    else:
+        pal, base = colours
     n = value_noise(rng, height, width)[..., None]
     img = (np.array(base[0], np.float32) * n + np.array(base[1], np.float32) * (1 - n)).astype(np.uint8)
     img = np.ascontiguousarray(img)

@@ -130,12 +130,12 @@ def test_second_run_does_no_work_and_a_changed_video_is_rebuilt(reference, inbox
 
     # without Prefect's cache (deleted), the store's sources table still says every video is done
     shutil.rmtree(store / ".prefect-results")
-    # (a video that gave no memories is built again: the sources table cannot say which detector saw it)
+    # every video is found there, one that gave no memories too: its sources row names the detector and
+    # the config it was built with
     fourth = build_memory_flow(str(box), str(store), detector=DETECTOR)
-    had = {v["source_hash"]: v["records"] for v in third["videos"]}
     assert {v["source_hash"]: v["status"] for v in fourth["videos"]} == {
-        h: "in-store" if n else "built" for h, n in had.items()}
-    assert len(calls) == 1 + sum(1 for n in had.values() if not n)
+        v["source_hash"]: "in-store" for v in third["videos"]}
+    assert len(calls) == 1
     n_calls = len(calls)
     # --rebuild builds everything again and adds nothing (records are content-addressed)
     n = MemoryStore.open(store).count()

@@ -129,7 +129,7 @@ def test_serve_builds_a_video_dropped_into_the_inbox(request, tmp_path):
         print(f"first video built after {time.time() - t0:.1f} s")
 
         # drop a new video while it runs: copied under a hidden name, then renamed into place
-        src = clips["knife"][1]
+        src = clips["knife"][0]  # knife_001 gives no memory (too few homography inliers): a reject, no category
         hidden = inbox / "knife" / f".incoming-{src.name}"
         shutil.copytree(src, hidden)
         hidden.rename(inbox / "knife" / src.name)

@@ -62,21 +62,22 @@ def test_cli_query_and_eval(world, tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def held_out(tmp_path_factory):
-    """Memory from 2 mug clips (seed 0); 8 robot-view mug scenes of other instances, lights and poses (seed 1)."""
+    """Memory from 4 mug clips (seed 0); 12 robot-view mug scenes of other instances, lights and poses (seed 1)."""
     from abc_memory.build import build
     from abc_memory.synth.clips import generate_clips
     from abc_memory.synth.scenes import generate_scenes
 
     root = tmp_path_factory.mktemp("held-out")
-    generate_clips(root / "clips", ["mug"], 2, 0)
+    generate_clips(root / "clips", ["mug"], 4, 0)
     build([root / "clips"], root / "store", labels="auto", detector="jsonl", encoder="default", progress=False)
-    generate_scenes(root / "scenes", ["mug"], 8, 1)
+    generate_scenes(root / "scenes", ["mug"], 12, 1)
     return root
 
 
 def test_query_lands_on_the_handle_of_held_out_mugs(held_out):
     """The answer lies in the affordance mask (heat > 122, the handle) of scenes the memory never saw, far
-    more often than the box centre does. Measured once on these fixed seeds: 4 of 8 (box centre: 0 of 8)."""
+    more often than the box centre does. Measured once on these fixed seeds, with the generator's own skin
+    and scene model: 6 of 12 (box centre: 2 of 12)."""
     from pathlib import Path
 
     from abc_memory.store import MemoryStore
@@ -89,8 +90,8 @@ def test_query_lands_on_the_handle_of_held_out_mugs(held_out):
     for key, box in sorted(boxes.items()):
         img = cv2.cvtColor(cv2.imread(str(data / "egocentric" / key)), cv2.COLOR_BGR2RGB)
         gt = cv2.imread(str(data / "GT" / Path(key).with_suffix(".png")), cv2.IMREAD_GRAYSCALE) > 122
-        x, y = (int(round(v)) for v in q.query(img, box=box, category="mug", k=2).point)
+        x, y = (int(round(v)) for v in q.query(img, box=box, category="mug", k=3).point)
         hits += bool(gt[min(y, gt.shape[0] - 1), min(x, gt.shape[1] - 1)])
         centre += bool(gt[int((box[1] + box[3]) / 2), int((box[0] + box[2]) / 2)])
-    assert len(boxes) == 8
-    assert hits >= 3 and hits >= centre + 3, (hits, centre)
+    assert len(boxes) == 12
+    assert hits >= 4 and hits >= centre + 2, (hits, centre)

@@ -60,10 +60,27 @@ def test_from_json_names_the_problem():
         O.sample_object("teapot", 0)
 
 
-def test_colours_avoid_skin():
+def test_colours_come_from_materials_and_avoid_skin_unless_asked():
+    """Colours are the materials' (abc_memory.synth.materials), judged by the generator's own skin model:
+    not skin-like by default; the slots a scene asks for are painted near its skin tone, shape unchanged."""
+    from abc_memory.synth import materials as MT
+    from abc_memory.synth import skin_optics as SO
+
     rng = np.random.default_rng(0)
-    for _ in range(200):
-        assert not O.is_skin_like(O.non_skin_color(rng)[:3], shades=O.SHADES)
+    for cat in O.ALL_CATEGORIES:
+        for _ in range(3):
+            s = O.sample_object(cat, rng)
+            assert s.extra["paint"] and not any(v["skin_like"] for v in s.extra["paint"].values())
+            for p in s.parts:
+                assert not MT.is_skin_like(p.color[:3]), (cat, p.name, p.color)
+    tone = SO.skin_tone(0.05, 0.03, 0.75).linear_rgb
+    a = O.sample_object("spatula", 4)
+    b = O.sample_object("spatula", 4, skin_slots=("held*",), skin_tone=tone)
+    assert [p.size for p in a.parts] == [p.size for p in b.parts]
+    handle = [p for p in b.parts if p.name == "handle"]
+    assert handle and all(MT.tone_distance(p.color[:3], tone) < MT.MaterialConfig().skin_like_delta_e
+                          for p in handle)
+    assert b.extra["paint"]["held"]["skin_like"] and not b.extra["paint"]["neck"]["skin_like"]
 
 
 def test_spawn_object_links_and_physics():
