@@ -11,6 +11,8 @@ Layout::
     <root>/tables/rejects/part-*.parquet           inputs and events the builder turned down
     <root>/tables/progress/part-*.parquet          batches of long sources committed so far (resume points)
     <root>/quarantine/                             bad files moved aside by ``robo-abc check --quarantine``
+    <root>/index/<family>/seg-*/                   approximate-search segments, derived and rebuildable
+                                                   (:mod:`abc_memory.store.ann`)
 
 A commit writes every new file under a hidden temporary name (``.tmp-...``, which
 no reader globs), fsyncs it, then writes the journal listing the renames (and
@@ -38,6 +40,7 @@ META_DIR = "meta"
 TXN_DIR = "meta/txn"
 CONFIGS_DIR = "meta/configs"
 QUARANTINE_DIR = "quarantine"
+INDEX_DIR = "index"
 TMP_PREFIX = ".tmp-"
 PART_GLOB = "part-*.parquet"
 TABLE_NAMES = ("sources", "rejects", "progress")

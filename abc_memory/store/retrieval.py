@@ -11,10 +11,17 @@ commit rewrites last. Part files are immutable, so a commit that only adds parts
 is read incrementally: the new parts' rows are appended to the matrix and the
 metadata, and nothing already loaded is read again. A part that vanished or
 changed (compaction) makes the next search reload everything.
+
+Above ``StoreConfig.ann_min_rows`` committed records the index switches to the
+approximate, persisted segments of :mod:`abc_memory.store.ann` (no matrix is
+loaded; a writer keeps them up to date on every commit). At or below it nothing
+changes: exact brute force is as fast there.
 """
 
 from __future__ import annotations
 
+import json
+import os
 from collections import OrderedDict
 
 import duckdb
@@ -23,24 +30,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from abc_memory.errors import StoreError
+from abc_memory.store import layout
+from abc_memory.store.ann import AnnIndex, topk_rows
 from abc_memory.store.hits import Hit
 from abc_memory.store.sql import sql_list
 
 _INTERNAL = ("_file", "_row", "_ord")
-
-
-def topk_rows(scores: np.ndarray, k: int) -> np.ndarray:
-    """Indices of the k largest entries of each row of ``scores``, best first."""
-    n = scores.shape[1]
-    k = min(k, n)
-    if k == 0:
-        return np.zeros((scores.shape[0], 0), dtype=np.int64)
-    if k < n:
-        part = np.argpartition(-scores, k - 1, axis=1)[:, :k]
-    else:
-        part = np.broadcast_to(np.arange(n), scores.shape).copy()
-    order = np.argsort(-np.take_along_axis(scores, part, axis=1), axis=1, kind="stable")
-    return np.take_along_axis(part, order, axis=1)
 
 
 class VectorIndex:
@@ -59,9 +54,43 @@ class VectorIndex:
         self._buf: np.ndarray | None = None  # the matrix's storage, with room to grow (appends are amortised)
         self.loads = 0  # full reads of every part (the first open, or after a compaction)
         self.appends = 0  # incremental reads of new parts only
+        self.ann: AnnIndex | None = None  # the approximate index, above config.ann_min_rows
 
     def invalidate(self) -> None:
         self._stat_key = None
+
+    def _committed_rows(self) -> int:
+        """Records committed, as info.json counts them (no footer read: this decides the path on open)."""
+        try:
+            info = json.loads((self.store.root / layout.META_DIR / "info.json").read_text())
+            return sum(int(c.get("records", 0)) for c in info.get("categories", {}).values())
+        except (OSError, ValueError, AttributeError, TypeError):
+            return 0
+
+    def _want_ann(self) -> bool:
+        cfg = self.store.config
+        if cfg.ann_index == "exact":
+            return False
+        if cfg.ann_index not in ("auto", "ivf"):
+            raise StoreError(f"StoreConfig.ann_index must be 'auto', 'ivf' or 'exact', not {cfg.ann_index!r}")
+        return self._committed_rows() > cfg.ann_min_rows
+
+    def _persists(self) -> bool:
+        mode = self.store.config.ann_persist
+        if mode == "writers":
+            return not self.store.readonly
+        if mode == "always":
+            return os.access(self.store.root, os.W_OK)
+        return False
+
+    def maintain(self, recheck: bool = False) -> None:
+        """After a commit (writers): bring the persisted approximate index up to date, reading only the new
+        parts. Below the threshold nothing happens (and no matrix is loaded). ``recheck``: look at the
+        index folder again even if no commit happened (it may have been deleted or damaged)."""
+        if self._want_ann():
+            if recheck:
+                self._stat_key = self._parts_key = None
+            self._ensure()
 
     def _ensure(self) -> None:
         info = self.store.root / "meta" / "info.json"
@@ -75,8 +104,17 @@ class VectorIndex:
         for attempt in range(3):  # a concurrent commit may rename a file we just listed
             try:
                 parts = self.store.part_files("memory")
-                pkey = tuple((str(p), p.stat().st_size, p.stat().st_mtime_ns) for p in parts)
-                if pkey != self._parts_key:
+                pkey = tuple((str(p), st.st_size, st.st_mtime_ns) for p in parts for st in [p.stat()])
+                if pkey != self._parts_key and self._want_ann():
+                    self._drop_exact()
+                    if self.ann is None:
+                        self.ann = AnnIndex(self.store.root, self.store.info.embedding_dim,
+                                            self.store.info.encoder_id, self.store.config, self._read,
+                                            persist=self._persists())
+                    self.ann.sync([(p, k[1]) for p, k in zip(parts, pkey)])
+                    self._parts_key = pkey
+                elif pkey != self._parts_key:
+                    self.ann = None
                     old = set(self._parts_key or ())
                     if self._parts_key is not None and self.meta is not None and old <= set(pkey):
                         self._append([p for p, k in zip(parts, pkey) if k not in old])
@@ -94,6 +132,8 @@ class VectorIndex:
         dim = self.store.info.embedding_dim
         for p in parts:
             self.store._footer(p)  # a corrupt file is named, not a DuckDB stack trace
+        if self._con is None:
+            self._con = duckdb.connect()
         t = self._con.sql(
             f"SELECT * EXCLUDE (crop, embedding), embedding::FLOAT[{dim}] AS embedding, "
             f"filename AS _file, file_row_number AS _row "
@@ -103,6 +143,13 @@ class VectorIndex:
         flat = emb.values.to_numpy(zero_copy_only=False)
         mat = np.ascontiguousarray(flat.reshape(-1, dim), dtype=np.float32)
         return mat, t.drop_columns(["embedding"])
+
+    def _drop_exact(self) -> None:
+        self.matrix = np.zeros((0, self.store.info.embedding_dim), dtype=np.float32)
+        self.meta = None
+        self._buf = None
+        self._filters.clear()
+        self._id_to_ord = None
 
     def _load(self, parts) -> None:
         dim = self.store.info.embedding_dim
@@ -177,6 +224,8 @@ class VectorIndex:
             category = str(category).strip().lower()
         norms = np.linalg.norm(q, axis=1, keepdims=True)
         q = q / np.maximum(norms, 1e-12)
+        if self.ann is not None:
+            return self.ann.search(q, k, category, exclude)
         filt = self._rows(category, exclude)
         if filt is None:
             ords, mat = None, self.matrix
@@ -199,6 +248,11 @@ class VectorIndex:
 
     def crop_bytes(self, record_id: str) -> bytes:
         self._ensure()
+        if self.ann is not None:
+            got = self.ann.locate(record_id)
+            if got is None:
+                raise StoreError(f"no record with id {record_id} in store {self.store.root}")
+            return self._crop_at(str(got[0]), got[1], record_id)
         if self._id_to_ord is None:
             self._id_to_ord = {rid: i for i, rid in enumerate(self.meta.column("id").to_pylist())}
         i = self._id_to_ord.get(record_id)
@@ -206,6 +260,10 @@ class VectorIndex:
             raise StoreError(f"no record with id {record_id} in store {self.store.root}")
         path = self.meta.column("_file")[i].as_py()
         row = int(self.meta.column("_row")[i].as_py())
+        return self._crop_at(path, row, record_id)
+
+    @staticmethod
+    def _crop_at(path: str, row: int, record_id: str) -> bytes:
         pf = pq.ParquetFile(path)
         start = 0
         for rg in range(pf.metadata.num_row_groups):

@@ -80,6 +80,26 @@ class StoreConfig:
     compression: str = "zstd"
     compact_below_bytes: int = 16 * 1024 * 1024  # parts smaller than this are merged by compact()
     lock_timeout_s: float = 600.0
+    # Approximate top-k (abc_memory/store/ann.py), persisted under <root>/index/.
+    # "auto": IVF (8-bit codes, exact re-rank) above ann_min_rows when its calibrated nprobe reaches
+    # ann_target_recall, else exact
+    # brute force on a memory-mapped float32 copy; "ivf": IVF even when calibration falls short; "exact": in-memory
+    # brute force at every size (no index folder).
+    ann_index: str = "auto"
+    # At or below this many records search stays exact brute force, bit for bit as before: measured on 2
+    # cores, 512-d, exact costs <= 2 ms at 20k rows (6 ms at 50k, 11 ms at 100k, ~280 ms at 1M) while an IVF
+    # needs training and a persisted index.
+    ann_min_rows: int = 20_000
+    # Above ann_min_rows, a filter (category, excluded sources) leaving at most this many rows is searched
+    # exactly over them: <= 1 ms at 5k; at 20k memory-mapped rows exact took 8 ms vs 5.7 ms for the IVF.
+    ann_filter_exact_rows: int = 5_000
+    ann_nprobe: int = 0  # lists probed per query; 0: the one calibrated when the index was trained
+    ann_nlist: int = 0  # IVF lists; 0: ~sqrt(records) at training (1024 at 1M), retrained at 4x growth
+    ann_target_recall: float = 0.98  # recall@5 against exact that calibration asks of nprobe
+    ann_max_segments: int = 8  # more segments (one per commit) than this are merged
+    # Who writes index/: "writers" (stores opened writable; read-only openers build what is missing in
+    # memory), "always" (read-only openers too, where the folder is writable), "never".
+    ann_persist: str = "writers"
 
 
 @dataclass(frozen=True)
@@ -443,6 +463,8 @@ class MemoryStore:
             if progress_t is not None and progress_t.num_rows:
                 new_tables.append((progress_t, layout.table_dir(self.root, "progress") / self._part_name()))
             result.files = self._commit(new_tables)
+        if result.added:
+            self._maintain_index()
         _crash_after_commit()
         return result
 
@@ -461,7 +483,32 @@ class MemoryStore:
                 for chunk in self._chunks(table)
             ]
             written = self._commit(new, removes=small)
+        self._maintain_index()
         return {"category": category, "merged": len(small), "written": written, "records": table.num_rows}
+
+    def _maintain_index(self) -> None:
+        """Keep the persisted approximate index in step with a commit (reads the new parts only). The
+        index is derived data: a failure here is logged, never fails the commit; readers rebuild."""
+        if self.config.ann_index == "exact":
+            return
+        try:
+            self._index_obj().maintain()
+        except Exception as exc:  # noqa: BLE001 - the commit stands; the index is rebuilt from the table
+            import logging
+
+            logging.getLogger(__name__).warning("approximate index of %s not updated: %s", self.root, exc)
+
+    def build_index(self) -> dict:
+        """Bring the approximate index up to date now (what a commit does), and describe it."""
+        index = self._index_obj()
+        index.maintain(recheck=True)
+        ann = index.ann
+        if ann is None or ann.family is None:
+            return {"kind": "exact", "rows": self.count()}
+        fam = ann.family
+        return {"kind": "exact-mmap" if fam.exact else "ivf", "rows": ann.rows(), "segments": len(ann.segments),
+                "nlist": fam.nlist, "nprobe": self.config.ann_nprobe or fam.nprobe, "family": fam.key,
+                "calibration_recall": fam.doc.get("calibration_recall"), "persisted": ann.persist}
 
     # ------------------------------------------------------------------ reading
     def refresh(self) -> None:
