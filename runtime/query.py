@@ -106,6 +106,7 @@ class AffordanceAnswer:
     backend_id: str
     timings: dict[str, float]  # seconds: crop_embed, retrieval, correspondence, total
     k: int
+    memory_version: int | None = None  # the memory table version the answer read (format 2.x stores)
 
     @property
     def best(self) -> RetrievedMemory:
@@ -144,6 +145,7 @@ class AffordanceAnswer:
             "image_size": list(self.image_size),
             "encoder_id": self.encoder_id,
             "backend_id": self.backend_id,
+            "memory_version": self.memory_version,
             "timings_s": {k: round(float(v), 6) for k, v in self.timings.items()},
             "memories": [m.to_json() for m in self.memories],
         }
@@ -382,6 +384,7 @@ class AffordanceQuery:
             backend_id=str(getattr(self.backend, "id", type(self.backend).__name__)),
             timings={"crop_embed": t1 - t0, "retrieval": t2 - t1, "correspondence": t3 - t2, "total": t3 - t0},
             k=k,
+            memory_version=self.store.version,
         )
 
 

@@ -6,6 +6,7 @@ import argparse
 
 from abc_memory.cli_args import parse_box, read_image, read_mask
 from abc_memory.config import add_config_args
+from abc_memory.store.cli import add_as_of_arg
 
 
 def add_model_options(p: argparse.ArgumentParser) -> None:
@@ -67,7 +68,7 @@ def open_query(args, config=None):
     from abc_memory.store import MemoryStore
     from runtime.query import AffordanceQuery
 
-    store = MemoryStore.open(args.store, readonly=True)
+    store = MemoryStore.open(args.store, readonly=True, as_of=getattr(args, "as_of", None))
     backend = make_backend(getattr(args, "backend", "default"), getattr(args, "dift_path", None), args)
     return AffordanceQuery(store, backend=backend, config=config or query_config(args),
                            encoder_path=getattr(args, "encoder_path", None))
@@ -183,6 +184,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("image", help="RGB image file")
     p.add_argument("--store", required=True, metavar="DIR", help="memory store folder")
+    add_as_of_arg(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--box", type=parse_box, metavar="x1,y1,x2,y2", help="object box in pixels")
     g.add_argument("--mask", metavar="FILE", help="object mask image (non-zero = object), same size as IMAGE")

@@ -283,7 +283,7 @@ def _seg_key(family: str, parts: list) -> str:
 class AnnIndex:
     """The segments covering a store's committed parts, kept in step by :meth:`sync`."""
 
-    def __init__(self, root: Path, dim: int, encoder_id: str, config, reader, persist: bool):
+    def __init__(self, root: Path, dim: int, encoder_id: str, config, reader, persist: bool, rows_hint=None):
         self.root = Path(root)
         self.dir = self.root / layout.INDEX_DIR
         self.dim = dim
@@ -291,6 +291,7 @@ class AnnIndex:
         self.config = config
         self.reader = reader  # parts -> (float32 [n, dim], Arrow light columns with _file, _row)
         self.persist = persist
+        self._rows_hint_fn = rows_hint  # () -> records committed (the store's own count), or None
         self.family: Family | None = None
         self.segments: list[Segment] = []
         self._seg_docs: dict[str, tuple] = {}  # segment folder -> (mtime_ns, seg.json) of persisted segments
@@ -439,6 +440,8 @@ class AnnIndex:
             self._gc()
 
     def _rows_hint(self, parts) -> int:
+        if self._rows_hint_fn is not None:
+            return int(self._rows_hint_fn())
         try:
             info = json.loads((self.root / layout.META_DIR / "info.json").read_text())
             return sum(int(c.get("records", 0)) for c in info.get("categories", {}).values())

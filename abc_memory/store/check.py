@@ -27,7 +27,7 @@ def _expected_schema(store, path: Path):
 def check_store(store) -> tuple[list[Path], list[BadFile]]:
     """(good files, bad files). A file is bad if it cannot be read whole or has a foreign schema."""
     good, bad = [], []
-    for path in layout.visible_parts(store.root):
+    for path in store.all_part_files():
         rel = str(path.relative_to(store.root))
         try:
             table = pq.read_table(path)
@@ -62,6 +62,5 @@ def quarantine(store, bad: list[BadFile]) -> list[str]:
             dst.parent.mkdir(parents=True, exist_ok=True)
             os.replace(src, dst)
             moved.append(str(dst.relative_to(store.root)))
-        store._footers.clear()
-        store._write_info()
+        store.after_quarantine()
     return moved

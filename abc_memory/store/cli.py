@@ -11,6 +11,12 @@ def add_store_arg(p: argparse.ArgumentParser, help: str = "memory store folder (
     p.add_argument("--store", default=DEFAULT_STORE, metavar="DIR", help=help)
 
 
+def add_as_of_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--as-of", default=None, metavar="VERSION|TIME",
+                   help="read the memory as it was at this table version or ISO timestamp (UTC unless a zone is "
+                        "given); `robo-abc history` lists the versions (format 2.x stores)")
+
+
 def register(sub) -> None:
     p = sub.add_parser("sql", help="run SQL over the memory (views: memory, memory_light, categories, sources, rejects)",
                        description="Run DuckDB SQL over the memory store. Views: memory (every record column), "
@@ -18,14 +24,41 @@ def register(sub) -> None:
                        "with embedding::FLOAT[D] in vector queries.")
     p.add_argument("query", help='SQL, e.g. "SELECT category, count(*) FROM memory GROUP BY 1"')
     add_store_arg(p)
+    add_as_of_arg(p)
     p.add_argument("--format", choices=["table", "csv", "json"], default="table")
     p.add_argument("--max-rows", type=int, default=50, help="rows shown in table format (default 50)")
     p.set_defaults(func=cmd_sql)
 
     p = sub.add_parser("stats", help="summary of the memory store: categories, records, sources, rejects")
     add_store_arg(p)
+    add_as_of_arg(p)
     p.add_argument("--json", action="store_true", help="print JSON instead of tables")
     p.set_defaults(func=cmd_stats)
+
+    p = sub.add_parser("history", help="list the memory's versions and what each commit added",
+                       description="List the memory table's versions, newest first: time, operation, records "
+                       "and categories added, sources built. Read any of them with --as-of.")
+    add_store_arg(p)
+    p.add_argument("--limit", type=int, default=None, help="newest N versions only")
+    p.add_argument("--json", action="store_true", help="print JSON lines instead of a table")
+    p.set_defaults(func=cmd_history)
+
+    p = sub.add_parser("migrate", help="convert a format 1.x store to Delta Lake tables (format 2.x), in place",
+                       description="Convert a journalled store (format 1.x) to Delta Lake tables (format 2.x) in "
+                       "place. No data file is rewritten; the switch is one rename of meta/info.json, so a killed "
+                       "migration leaves the 1.x store as it was. Robo-abc before 2.x cannot read the result.")
+    add_store_arg(p)
+    p.set_defaults(func=cmd_migrate)
+
+    p = sub.add_parser("vacuum", help="delete files no recent version references (Delta VACUUM)",
+                       description="Delete data files that no version within the retention references: parts a "
+                       "compaction replaced and files of killed writers. Time travel to versions older than the "
+                       "retention ends with it.")
+    add_store_arg(p)
+    p.add_argument("--retention-hours", type=float, default=None,
+                   help="keep what versions of the last N hours need (default: StoreConfig, 168)")
+    p.add_argument("--dry-run", action="store_true", help="list what would be deleted")
+    p.set_defaults(func=cmd_vacuum)
 
     p = sub.add_parser("check", help="read every part file; list (and optionally move aside) bad ones")
     add_store_arg(p)
@@ -41,7 +74,7 @@ def register(sub) -> None:
 def _open(args, readonly=True):
     from abc_memory.store import MemoryStore
 
-    return MemoryStore.open(args.store, readonly=readonly)
+    return MemoryStore.open(args.store, readonly=readonly, as_of=getattr(args, "as_of", None))
 
 
 def _cell(v) -> str:
@@ -109,7 +142,8 @@ def cmd_stats(args) -> int:
     from rich.console import Console
 
     c = Console()
-    c.print(f"[bold]{s['root']}[/bold]  format {s['format_version']}  encoder {s['encoder_id']} "
+    version = f"  version {s['version']}" if "version" in s else ""
+    c.print(f"[bold]{s['root']}[/bold]  format {s['format_version']}{version}  encoder {s['encoder_id']} "
             f"(dim {s['embedding_dim']})")
     c.print(f"{s['records']} records in {len(s['categories'])} categories, {s['part_files']} part files "
             f"({s['bytes'] / 1e6:.1f} MB), {s['sources']} sources seen, updated {s['updated_at']}")
@@ -141,4 +175,52 @@ def cmd_compact(args) -> int:
     store = _open(args, readonly=False)
     r = store.compact(args.category)
     print(f"{r['category']}: merged {r['merged']} part files into {len(r['written'])}")
+    return 0
+
+
+def cmd_history(args) -> int:
+    import json
+
+    import pyarrow as pa
+
+    from abc_memory.errors import StoreError
+
+    store = _open(args)
+    if store.table_format != "delta":
+        raise StoreError(f"store {args.store} has format {store.info.format_version}, which keeps no versions; "
+                         f"`robo-abc migrate --store {args.store}` converts it")
+    rows = store.history(args.limit)
+    if args.json:
+        for r in rows:
+            print(json.dumps(r))
+        return 0
+    shown = [{**r, "categories": ", ".join(r["categories"]), "sources": len(r["sources"])} for r in rows]
+    shown = [{k: v for k, v in r.items() if k != "software_version"} for r in shown]
+    print_table(pa.Table.from_pylist(shown), title=f"versions of {args.store}", max_rows=len(shown) or 1)
+    return 0
+
+
+def cmd_migrate(args) -> int:
+    from abc_memory.store.migrate import migrate_to_delta
+
+    out = migrate_to_delta(args.store)
+    if not out["migrated"]:
+        print(f"{out['root']} is already format {out['format_version']} (Delta Lake), version {out['version']}")
+        return 0
+    files = ", ".join(f"{n} {k}" for k, n in out["files"].items())
+    print(f"{out['root']}: format {out['from_format']} -> {out['format_version']} (Delta Lake), "
+          f"{out['records']} records; files taken over as they are: {files}; now version {out['version']}")
+    return 0
+
+
+def cmd_vacuum(args) -> int:
+    from abc_memory.errors import StoreError
+
+    store = _open(args, readonly=False)
+    if store.table_format != "delta":
+        raise StoreError(f"vacuum is for format 2.x stores; {args.store} is {store.info.format_version}")
+    out = store.vacuum(args.retention_hours, dry_run=args.dry_run)
+    verb = "would delete" if args.dry_run else "deleted"
+    for table, files in out.items():
+        print(f"{table}: {verb} {len(files)} files")
     return 0

@@ -6,8 +6,8 @@ Arrow table of the light record columns. A filter (one category, excluded
 sources) is evaluated by DuckDB over that Arrow table and its row set memoised,
 so the per-query cost is one matrix-vector product and a partial sort: the same
 work as numpy brute force on an in-memory array (see benchmarks/retrieval.py).
-The index notices new commits by the change of ``meta/info.json``, which every
-commit rewrites last. Part files are immutable, so a commit that only adds parts
+The index notices new commits by the store's change token (``meta/info.json``, which
+every journalled commit rewrites last; the Delta tables' versions). Part files are immutable, so a commit that only adds parts
 is read incrementally: the new parts' rows are appended to the matrix and the
 metadata, and nothing already loaded is read again. A part that vanished or
 changed (compaction) makes the next search reload everything.
@@ -20,7 +20,6 @@ changes: exact brute force is as fast there.
 
 from __future__ import annotations
 
-import json
 import os
 from collections import OrderedDict
 
@@ -30,7 +29,6 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from abc_memory.errors import StoreError
-from abc_memory.store import layout
 from abc_memory.store.ann import AnnIndex, topk_rows
 from abc_memory.store.hits import Hit
 from abc_memory.store.sql import sql_list
@@ -60,12 +58,7 @@ class VectorIndex:
         self._stat_key = None
 
     def _committed_rows(self) -> int:
-        """Records committed, as info.json counts them (no footer read: this decides the path on open)."""
-        try:
-            info = json.loads((self.store.root / layout.META_DIR / "info.json").read_text())
-            return sum(int(c.get("records", 0)) for c in info.get("categories", {}).values())
-        except (OSError, ValueError, AttributeError, TypeError):
-            return 0
+        return self.store.committed_rows()
 
     def _want_ann(self) -> bool:
         cfg = self.store.config
@@ -93,12 +86,7 @@ class VectorIndex:
             self._ensure()
 
     def _ensure(self) -> None:
-        info = self.store.root / "meta" / "info.json"
-        try:
-            st = info.stat()
-            key = (st.st_mtime_ns, st.st_size)
-        except OSError:
-            key = None
+        key = self.store.change_token()
         if key is not None and key == self._stat_key:
             return
         for attempt in range(3):  # a concurrent commit may rename a file we just listed
@@ -110,7 +98,7 @@ class VectorIndex:
                     if self.ann is None:
                         self.ann = AnnIndex(self.store.root, self.store.info.embedding_dim,
                                             self.store.info.encoder_id, self.store.config, self._read,
-                                            persist=self._persists())
+                                            persist=self._persists(), rows_hint=self.store.committed_rows)
                     self.ann.sync([(p, k[1]) for p, k in zip(parts, pkey)])
                     self._parts_key = pkey
                 elif pkey != self._parts_key:

@@ -46,6 +46,11 @@ from abc_memory.store.schema import (
     utcnow,
 )
 
+_READ_MAJOR = 2  # 1.x: journalled (this module); 2.x: Delta Lake (delta_store.py)
+# Store classes of other formats by major version, registered by their modules (delta_store.py: 2);
+# the package's __init__ imports them, so MemoryStore.open/create reach every format without a cycle.
+TABLE_FORMATS: dict[int, type] = {}
+
 # Test hook: crash (SIGKILL ourselves) at a named point of a commit, to prove atomicity.
 _CRASH_ENV = "ROBO_ABC_STORE_CRASH_AT"
 
@@ -100,6 +105,12 @@ class StoreConfig:
     # Who writes index/: "writers" (stores opened writable; read-only openers build what is missing in
     # memory), "always" (read-only openers too, where the folder is writable), "never".
     ann_persist: str = "writers"
+    # Table format of a new store: "delta" (format 2.x, Delta Lake tables: versions, time travel, writers
+    # without a lock; abc_memory/store/delta_store.py) or "journal" (format 1.x, this module's own journalled
+    # commits under a lock file). An existing store keeps its format; `robo-abc migrate` converts 1.x to 2.x.
+    table_format: str = "delta"
+    commit_retries: int = 20  # Delta: attempts of a commit that conflicts with a writer of the same category
+    vacuum_retention_hours: float = 168.0  # Delta: files unreferenced for this long are deleted by vacuum
 
 
 @dataclass(frozen=True)
@@ -153,11 +164,11 @@ def _read_info(root: Path) -> StoreInfo:
         major = int(version.split(".")[0])
     except ValueError:
         raise StoreError(f"store metadata {path} has an invalid format_version {version!r}") from None
-    if major > FORMAT_MAJOR:
+    if major > _READ_MAJOR:
         writer = d.get("software_version", "a newer release")
         raise StoreError(
             f"store {root} has format version {version}, written by robo-abc {writer}; this robo-abc "
-            f"{__version__} reads format {FORMAT_MAJOR}.x only. Install robo-abc-memory>={writer} to read it "
+            f"{__version__} reads formats 1.x and 2.x only. Install robo-abc-memory>={writer} to read it "
             f"(pip install -U 'robo-abc-memory>={writer}')"
         )
     if major < FORMAT_MAJOR:
@@ -197,6 +208,8 @@ def _validate_category(name: str, root: Path | None = None) -> str:
 class MemoryStore:
     """A memory store on a root folder. Use :meth:`create` or :meth:`open`."""
 
+    version: int | None = None  # the table version read; format 1.x keeps none (DeltaMemoryStore does)
+
     def __init__(self, root: Path, info: StoreInfo, readonly: bool, config: StoreConfig):
         self.root = root
         self.info = info
@@ -218,6 +231,14 @@ class MemoryStore:
         root = Path(root)
         config = config or StoreConfig()
         info_path = root / layout.META_DIR / "info.json"
+        if config.table_format not in ("delta", "journal"):
+            raise StoreError(f"StoreConfig.table_format must be 'delta' or 'journal', not {config.table_format!r}")
+        if not info_path.exists() and config.table_format == "delta":
+            (root / layout.META_DIR).mkdir(parents=True, exist_ok=True)
+            with FileLock(str(root / layout.META_DIR / "store.lock"), timeout=config.lock_timeout_s):
+                if not info_path.exists():
+                    TABLE_FORMATS[2].create_delta(root, encoder_id=encoder_id, embedding_dim=embedding_dim,
+                                                  config=config)
         if not info_path.exists():
             (root / layout.META_DIR).mkdir(parents=True, exist_ok=True)
             with FileLock(str(root / layout.META_DIR / "store.lock"), timeout=config.lock_timeout_s):
@@ -236,12 +257,20 @@ class MemoryStore:
         return store
 
     @classmethod
-    def open(cls, root: str | Path, *, readonly: bool = True, config: StoreConfig | None = None) -> MemoryStore:
+    def open(cls, root: str | Path, *, readonly: bool = True, config: StoreConfig | None = None,
+             as_of=None) -> MemoryStore:
+        """Open a store of either format. ``as_of``: a version number or timestamp to read the memory as it
+        was then (Delta stores only; read-only)."""
         root = Path(root)
         if not root.exists():
             raise StoreError(f"no memory store at {root} (folder does not exist)")
         info = _read_info(root)
-        store = cls(root, info, readonly, config or StoreConfig())
+        if int(info.format_version.split(".")[0]) == 2:
+            return TABLE_FORMATS[2](root, info, readonly or as_of is not None, config or StoreConfig(), as_of=as_of)
+        if as_of is not None:
+            raise StoreError(f"store {root} has format {info.format_version}, which keeps no versions; run "
+                             f"`robo-abc migrate --store {root}` to convert it to Delta Lake tables (format 2.x)")
+        store = MemoryStore(root, info, readonly, config or StoreConfig())
         if not readonly:
             with store._locked():
                 pass  # recovery of interrupted commits happens on taking the lock
@@ -270,6 +299,36 @@ class MemoryStore:
         if self.readonly:
             raise StoreError(f"store {self.root} was opened read-only")
         return MemoryStore._Locked(self)
+
+    # ------------------------------------------------------------------ change signals
+    @property
+    def table_format(self) -> str:
+        return "journal"
+
+    def change_token(self):
+        """Changes with every commit; cheap (readers call it per query)."""
+        try:
+            st = (self.root / layout.META_DIR / "info.json").stat()
+            return (st.st_mtime_ns, st.st_size)
+        except OSError:
+            return None
+
+    def committed_rows(self) -> int:
+        """Records committed, as info.json counts them (no footer read: this decides the search path)."""
+        try:
+            info = json.loads((self.root / layout.META_DIR / "info.json").read_text())
+            return sum(int(c.get("records", 0)) for c in info.get("categories", {}).values())
+        except (OSError, ValueError, AttributeError, TypeError):
+            return 0
+
+    def all_part_files(self) -> list[Path]:
+        """Every committed data file of every table."""
+        return layout.visible_parts(self.root)
+
+    def after_quarantine(self) -> None:
+        """Make the store's own record of its files forget the ones moved aside."""
+        self._footers.clear()
+        self._write_info()
 
     # ------------------------------------------------------------------ files
     def part_files(self, kind: str = "memory", category: str | None = None) -> list[Path]:

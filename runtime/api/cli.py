@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from abc_memory.store.cli import add_as_of_arg
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -16,6 +18,7 @@ def register(subparsers) -> None:
         "ROBO_ABC_API_TOKEN).",
     )
     p.add_argument("--store", required=True, help="memory store folder")
+    add_as_of_arg(p)
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, loopback only)")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--max-request-mb", type=float, default=None,
@@ -79,7 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     spec = serve_spec(args, cfg)
     from abc_memory.store import MemoryStore
 
-    store = MemoryStore.open(args.store, readonly=True)  # a bad store fails here, in one line
+    store = MemoryStore.open(args.store, readonly=True, as_of=args.as_of)  # a bad store fails here, in one line
     if spec.backend == "dift":
         from runtime.correspondence.dift import resolve_model_path
 
@@ -96,7 +99,7 @@ def serve_spec(args, cfg):
 
     backend = getattr(args, "backend", "default")
     return QuerySpec(
-        store_root=str(args.store), backend=backend, dift_path=getattr(args, "dift_path", None),
+        store_root=str(args.store), as_of=getattr(args, "as_of", None), backend=backend, dift_path=getattr(args, "dift_path", None),
         encoder_path=getattr(args, "encoder_path", None), query_config=_server_query_config(args, cfg),
         backend_config=stage_config(args, "dift" if backend == "dift" else "correspondence"),
         check_ik=cfg.check_ik,

@@ -46,6 +46,7 @@ class QuerySpec:
 
     store_root: str
     backend: str = "default"
+    as_of: str | None = None  # serve the memory as of this version/timestamp (pinned; no new commits)
     dift_path: str | None = None
     encoder_path: str | None = None
     query_config: Any = None  # runtime.query.QueryConfig; None: defaults
@@ -57,7 +58,7 @@ class QuerySpec:
         from runtime.correspondence import get_backend
         from runtime.query import AffordanceQuery, QueryConfig
 
-        store = MemoryStore.open(self.store_root, readonly=True)
+        store = MemoryStore.open(self.store_root, readonly=True, as_of=self.as_of)
         opts: dict[str, Any] = {}
         if self.backend_config is not None:
             opts["config"] = self.backend_config

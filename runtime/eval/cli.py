@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from abc_memory.store.cli import add_as_of_arg
+
 
 def parse_ks(text: str) -> tuple[int, ...]:
     try:
@@ -74,6 +76,7 @@ def register(subparsers) -> None:
     )
     a.add_argument("--data", required=True, metavar="DIR", help="AGD20K-layout folder (egocentric/, GT/)")
     a.add_argument("--store", required=True, metavar="DIR", help="memory store folder")
+    add_as_of_arg(a)
     a.add_argument("--out", required=True, metavar="REPORT_DIR", help="folder for report.md, metrics.json, plots")
     a.add_argument("--top-k", type=parse_ks, default=None, metavar="1,3,5",
                    help="the top-k ablation (default 1,3,5, the paper's; = eval.top_k)")

@@ -253,6 +253,7 @@ def summarise(results: list[ImageResult], config: EvalConfig, warnings, query, d
         "data": str(dataset.root),
         "boxes_file": str(dataset.boxes_path) if dataset.boxes_path else None,
         "store": str(getattr(query.store, "root", "")),
+        "memory_version": getattr(query.store, "version", None),
         "encoder_id": getattr(query.encoder, "id", ""),
         "backend_id": str(getattr(query.backend, "id", "")),
         "n_images": len(results),

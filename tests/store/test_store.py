@@ -22,8 +22,16 @@ DIM = 16
 ENC = "test-encoder"
 
 
+FORMATS = ["delta", "journal"]  # every general test runs on both table formats
+
+
 def new_store(root, **cfg) -> MemoryStore:
     return MemoryStore.create(root, encoder_id=ENC, embedding_dim=DIM, config=StoreConfig(**cfg))
+
+
+@pytest.fixture(params=FORMATS)
+def fmt(request) -> str:
+    return request.param
 
 
 def digest_tree(folder: Path) -> dict[str, str]:
@@ -34,8 +42,8 @@ def digest_tree(folder: Path) -> dict[str, str]:
     }
 
 
-def test_append_is_idempotent(tmp_path):
-    store = new_store(tmp_path / "s")
+def test_append_is_idempotent(tmp_path, fmt):
+    store = new_store(tmp_path / "s", table_format=fmt)
     recs = random_records(40, dim=DIM, categories=["cup", "knife"])
     r1 = store.append(recs)
     assert (r1.added, r1.skipped) == (40, 0)
@@ -50,33 +58,35 @@ def test_append_is_idempotent(tmp_path):
     assert store.count() == 45
 
 
-def test_new_category_leaves_existing_files_byte_identical(tmp_path):
-    store = new_store(tmp_path / "s")
+def test_new_category_leaves_existing_files_byte_identical(tmp_path, fmt):
+    store = new_store(tmp_path / "s", table_format=fmt)
     store.append(random_records(30, dim=DIM, categories=["cup", "knife"]))
     before = digest_tree(tmp_path / "s" / "memory")
     store.append(random_records(10, dim=DIM, categories=["hammer"], seed=3))
     after = digest_tree(tmp_path / "s" / "memory")
-    assert {k: v for k, v in after.items() if "category=hammer" not in k} == before
+    assert {k: v for k, v in after.items() if k in before} == before, "no existing file changed"
+    # what is new: the hammer files, and (Delta) one more log entry
+    assert all("category=hammer" in k or k.startswith("_delta_log/") for k in set(after) - set(before))
     assert any("category=hammer" in k for k in after)
     assert store.categories() == ["cup", "hammer", "knife"]
 
 
-def test_rollover_and_compact(tmp_path):
-    store = new_store(tmp_path / "s", part_max_bytes=4000)
+def test_rollover_and_compact(tmp_path, fmt):
+    store = new_store(tmp_path / "s", part_max_bytes=4000, table_format=fmt)
     recs = random_records(60, dim=DIM, categories=["cup"])
     store.append(recs)
     parts = store.part_files("memory", "cup")
     assert len(parts) > 1, "a large batch rolls over into several part files"
     ids_before = sorted(r["id"] for r in store.sql("SELECT id FROM memory").to_pylist())
-    store2 = new_store(tmp_path / "s", part_max_bytes=10**9)
+    store2 = new_store(tmp_path / "s", part_max_bytes=10**9, table_format=fmt)
     out = store2.compact("cup")
     assert out["merged"] == len(parts)
     assert len(store2.part_files("memory", "cup")) == 1
     assert sorted(r["id"] for r in store2.sql("SELECT id FROM memory").to_pylist()) == ids_before
 
 
-def test_sources_and_rejects_tables(tmp_path):
-    store = new_store(tmp_path / "s")
+def test_sources_and_rejects_tables(tmp_path, fmt):
+    store = new_store(tmp_path / "s", table_format=fmt)
     store.append(
         random_records(4, dim=DIM),
         rejects=[{"source_uri": "/v/bad.mp4", "stage": "decode", "reason": "truncated", "frame": 12}],
@@ -90,8 +100,8 @@ def test_sources_and_rejects_tables(tmp_path):
     assert cats[0]["name"] == "cup" and cats[0]["records"] == 4
 
 
-def test_encoder_mismatch_refused(tmp_path):
-    new_store(tmp_path / "s")
+def test_encoder_mismatch_refused(tmp_path, fmt):
+    new_store(tmp_path / "s", table_format=fmt)
     with pytest.raises(StoreError, match="refusing"):
         MemoryStore.create(tmp_path / "s", encoder_id="other", embedding_dim=DIM)
     store = MemoryStore.open(tmp_path / "s", readonly=False)
@@ -108,11 +118,11 @@ def test_newer_major_version_refused_with_instructions(tmp_path):
     new_store(tmp_path / "s")
     info = tmp_path / "s" / "meta" / "info.json"
     d = json.loads(info.read_text())
-    d["format_version"], d["software_version"] = "2.0", "9.1.0"
+    d["format_version"], d["software_version"] = "3.0", "9.1.0"
     info.write_text(json.dumps(d))
     with pytest.raises(StoreError) as e:
         MemoryStore.open(tmp_path / "s")
-    assert "format version 2.0" in str(e.value) and "9.1.0" in str(e.value) and "pip install" in str(e.value)
+    assert "format version 3.0" in str(e.value) and "9.1.0" in str(e.value) and "pip install" in str(e.value)
 
 
 def test_missing_store_is_clear(tmp_path):
@@ -123,8 +133,8 @@ def test_missing_store_is_clear(tmp_path):
         MemoryStore.open(tmp_path / "empty")
 
 
-def test_corrupt_part_named_and_quarantined(tmp_path):
-    store = new_store(tmp_path / "s")
+def test_corrupt_part_named_and_quarantined(tmp_path, fmt):
+    store = new_store(tmp_path / "s", table_format=fmt)
     store.append(random_records(10, dim=DIM, categories=["cup"]))
     store.append(random_records(10, dim=DIM, categories=["knife"], seed=2))
     bad = store.part_files("memory", "knife")[0]
@@ -143,8 +153,8 @@ def test_corrupt_part_named_and_quarantined(tmp_path):
     assert len(after.retrieve(np.ones(DIM), k=3)[0]) == 3
 
 
-def test_retrieval_seen_unseen_and_exclusion(tmp_path):
-    store = new_store(tmp_path / "s")
+def test_retrieval_seen_unseen_and_exclusion(tmp_path, fmt):
+    store = new_store(tmp_path / "s", table_format=fmt)
     recs = random_records(60, dim=DIM, categories=["cup", "knife", "mug"])
     store.append(recs)
     target = recs[7]
@@ -165,8 +175,8 @@ def test_retrieval_seen_unseen_and_exclusion(tmp_path):
     assert store.load_crop(hits[0]).shape == (16, 16, 3)
 
 
-def test_reader_picks_up_new_commits(tmp_path):
-    writer = new_store(tmp_path / "s")
+def test_reader_picks_up_new_commits(tmp_path, fmt):
+    writer = new_store(tmp_path / "s", table_format=fmt)
     reader = MemoryStore.open(tmp_path / "s")
     assert reader.retrieve(np.ones(DIM), k=3) == [[]]
     writer.append(random_records(6, dim=DIM))
@@ -175,8 +185,8 @@ def test_reader_picks_up_new_commits(tmp_path):
     assert reader.count() == 6
 
 
-def test_reader_reads_only_new_parts_and_reloads_after_compaction(tmp_path):
-    writer = new_store(tmp_path / "s")
+def test_reader_reads_only_new_parts_and_reloads_after_compaction(tmp_path, fmt):
+    writer = new_store(tmp_path / "s", table_format=fmt)
     reader = MemoryStore.open(tmp_path / "s", readonly=True)
     first = random_records(20, dim=DIM, categories=["cup", "knife"], seed=1)
     writer.append(first)
@@ -196,7 +206,7 @@ def test_reader_reads_only_new_parts_and_reloads_after_compaction(tmp_path):
             [[(h.id, round(h.score, 6)) for h in row] for row in b]
     assert index.matrix.shape[0] == 41 and index.meta.num_rows == 41
     assert reader.load_crop(got[0][0]).shape == (16, 16, 3)
-    new_store(tmp_path / "s").compact("cup")  # parts vanish: the next search reads everything again
+    new_store(tmp_path / "s", table_format=fmt).compact("cup")  # parts vanish: the next search reads everything again
     again = reader.retrieve(q, k=6)
     assert index.loads == 2
     assert [h.id for h in again[0]] == [h.id for h in fresh.retrieve(q, k=6)[0]]
@@ -208,7 +218,7 @@ def test_reader_bound_mid_commit_rebinds_when_the_writer_renames(tmp_path, monke
     import abc_memory.store.store as store_mod
     from abc_memory.store.sql import MissingPartError, run_sql
 
-    writer = new_store(tmp_path / "s")
+    writer = new_store(tmp_path / "s", table_format="journal")  # the journal's own rename race
     src = {"category": "cup", "records": 0, "events": 0, "rejected": 0, "config_hash": "c", "pipeline_version": "p"}
     writer.append(sources=[{**src, "source_uri": "/v/a.mp4", "source_hash": "a"}])
     reader = MemoryStore.open(tmp_path / "s")
@@ -239,8 +249,8 @@ def test_reader_bound_mid_commit_rebinds_when_the_writer_renames(tmp_path, monke
     assert len(calls) == 2
 
 
-def test_bad_sql_is_a_user_error(tmp_path):
-    store = new_store(tmp_path / "s")
+def test_bad_sql_is_a_user_error(tmp_path, fmt):
+    store = new_store(tmp_path / "s", table_format=fmt)
     with pytest.raises(UserError, match="SQL error"):
         store.sql("SELEC 1")
 
@@ -251,9 +261,9 @@ WRITER = textwrap.dedent(
     import sys
     from abc_memory.store import MemoryStore, StoreConfig
     from abc_memory.store.testing import random_records
-    root, seed, n, batches = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), int(sys.argv[4])
+    root, fmt, seed, n, batches = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
     store = MemoryStore.create(root, encoder_id="test-encoder", embedding_dim=16,
-                               config=StoreConfig(part_max_bytes=3000))
+                               config=StoreConfig(part_max_bytes=3000, table_format=fmt))
     recs = random_records(n * batches, dim=16, categories=["cup", "knife", "mug"], seed=seed)
     for b in range(batches):
         store.append(recs[b * n:(b + 1) * n],
@@ -263,11 +273,11 @@ WRITER = textwrap.dedent(
 )
 
 
-def run_writer(root, seed, n, batches, crash_at=None, wait=True):
+def run_writer(root, fmt, seed, n, batches, crash_at=None, wait=True):
     env = dict(os.environ)
     if crash_at:
         env["ROBO_ABC_STORE_CRASH_AT"] = crash_at
-    p = subprocess.Popen([sys.executable, "-c", WRITER, str(root), str(seed), str(n), str(batches)], env=env,
+    p = subprocess.Popen([sys.executable, "-c", WRITER, str(root), fmt, str(seed), str(n), str(batches)], env=env,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     if wait:
         p.wait(timeout=120)
@@ -276,9 +286,10 @@ def run_writer(root, seed, n, batches, crash_at=None, wait=True):
 
 @pytest.mark.parametrize("crash_at", ["after_tmp", "after_journal", "after_first_rename", "before_journal_delete"])
 def test_sigkill_mid_append_is_all_or_nothing(tmp_path, crash_at):
+    """Format 1.x (journal): a batch is all or nothing. Format 2.x's guarantee is tested in test_delta.py."""
     root = tmp_path / "s"
-    new_store(root).append(random_records(9, dim=DIM, categories=["cup"], seed=100))
-    p = run_writer(root, seed=1, n=60, batches=1, crash_at=crash_at)
+    new_store(root, table_format="journal").append(random_records(9, dim=DIM, categories=["cup"], seed=100))
+    p = run_writer(root, "journal", seed=1, n=60, batches=1, crash_at=crash_at)
     assert p.returncode == -9, p.stderr.read().decode()
     reader = MemoryStore.open(root)
     n_mem = reader.count()
@@ -295,30 +306,33 @@ def test_sigkill_mid_append_is_all_or_nothing(tmp_path, crash_at):
     else:
         assert n_mem == 9
     # and the store keeps working
-    run_writer(root, seed=1, n=60, batches=1)
+    run_writer(root, "journal", seed=1, n=60, batches=1)
     assert MemoryStore.open(root).count() == 69
 
 
-def test_sigkill_at_random_time(tmp_path):
+def test_sigkill_at_random_time(tmp_path, fmt):
     import time
 
     root = tmp_path / "s"
-    new_store(root)
-    p = run_writer(root, seed=4, n=30, batches=40, wait=False)
+    new_store(root, table_format=fmt)
+    p = run_writer(root, fmt, seed=4, n=30, batches=40, wait=False)
     time.sleep(2.5)
     p.kill()
     p.wait()
     store = MemoryStore.open(root, readonly=False)
     n = store.count()
     assert n % 30 == 0, f"{n} records: a batch was half-stored"
-    assert store.rejects().num_rows == n // 30
+    if fmt == "journal":
+        assert store.rejects().num_rows == n // 30
+    else:  # memory commits before its side rows: a kill between them leaves the last batch's reject out
+        assert store.rejects().num_rows in (n // 30, n // 30 - 1)
 
 
-def test_two_processes_appending_lose_nothing(tmp_path):
+def test_two_processes_appending_lose_nothing(tmp_path, fmt):
     root = tmp_path / "s"
-    new_store(root)
-    a = run_writer(root, seed=11, n=20, batches=6, wait=False)
-    b = run_writer(root, seed=12, n=20, batches=6, wait=False)
+    new_store(root, table_format=fmt)
+    a = run_writer(root, fmt, seed=11, n=20, batches=6, wait=False)
+    b = run_writer(root, fmt, seed=12, n=20, batches=6, wait=False)
     assert a.wait(timeout=120) == 0 and b.wait(timeout=120) == 0, (a.stderr.read(), b.stderr.read())
     store = MemoryStore.open(root)
     assert store.count() == 240
