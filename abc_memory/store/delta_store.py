@@ -154,6 +154,10 @@ class DeltaMemoryStore(MemoryStore):
                     raise StoreError(f"store {self.root} has no version {self.as_of}: the latest is {mem.version()}")
                 mem.load_as_version(self.as_of)
             elif isinstance(self.as_of, datetime):
+                first = self._first_commit_time(mem)
+                if first is not None and self.as_of < first:
+                    raise StoreError(f"store {self.root} did not exist at {self.as_of.isoformat()}: its first "
+                                     f"version is of {first.isoformat(timespec='seconds')}")
                 mem.load_as_version(self.as_of)
             self._tables["memory"] = mem
             when = None
@@ -180,6 +184,11 @@ class DeltaMemoryStore(MemoryStore):
             raise StoreError(f"store {self.root} memory table has format {version}; this robo-abc {__version__} "
                              f"reads {DELTA_FORMAT_MAJOR}.x only: upgrade robo-abc-memory")
         self._refresh_info()
+
+    @staticmethod
+    def _first_commit_time(mem) -> datetime | None:
+        stamps = [int(h["timestamp"]) for h in mem.history() if "timestamp" in h]
+        return datetime.fromtimestamp(min(stamps) / 1000, UTC) if stamps else None
 
     def _commit_time(self, version: int) -> datetime:
         for h in self._tables["memory"].history():
@@ -251,7 +260,10 @@ class DeltaMemoryStore(MemoryStore):
                               dict(sorted(cats.items())))
 
     def _updated_at(self) -> str:
+        """When the version read was committed."""
         try:
+            if self.as_of is not None:
+                return self._commit_time(self.version).isoformat(timespec="seconds")
             h = next(iter(self._tables["memory"].history(1)))
             return datetime.fromtimestamp(int(h["timestamp"]) / 1000, UTC).isoformat(timespec="seconds")
         except (StopIteration, KeyError, ValueError, TypeError):

@@ -62,6 +62,8 @@ def test_versions_as_of_and_history(tmp_path):
         old.append(random_records(1, dim=DIM, seed=9))
     with pytest.raises(StoreError, match="no version 99"):
         MemoryStore.open(tmp_path / "s", as_of=99)
+    with pytest.raises(StoreError, match="did not exist at"):
+        MemoryStore.open(tmp_path / "s", as_of="2020-01-01")
     with pytest.raises(StoreError, match="neither a version"):
         MemoryStore.open(tmp_path / "s", as_of="last tuesday")
     hist = store.history()
