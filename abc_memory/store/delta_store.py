@@ -51,6 +51,7 @@ import pyarrow.parquet as pq
 from abc_memory import __version__
 from abc_memory.errors import StoreError
 from abc_memory.store import layout
+from abc_memory.store.location import delta_storage_options, is_remote
 from abc_memory.store.schema import PROGRESS_SCHEMA, REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
 from abc_memory.store.store import (
     TABLE_FORMATS,
@@ -128,27 +129,33 @@ class DeltaMemoryStore(MemoryStore):
         first version finds them), then ``meta/info.json`` last: the store exists once that is there."""
         deltalake, _ = _deltalake()
         root.mkdir(parents=True, exist_ok=True)
+        opts = delta_storage_options(root)
         now = _now_iso()
         for name in SIDE_TABLES:
             deltalake.DeltaTable.create(str(table_path(root, name)), schema=_SIDE_SCHEMAS[name], mode="ignore",
-                                        name=name)
+                                        name=name, storage_options=opts)
         deltalake.DeltaTable.create(
             str(table_path(root, "memory")), schema=memory_schema(int(embedding_dim)), mode="ignore",
             partition_by=["category"], name="memory",
             description=f"Robo-ABC affordance memory ({encoder_id}, {embedding_dim}-d embeddings)",
             configuration={"robo_abc.format_version": DELTA_FORMAT_VERSION, "robo_abc.encoder_id": encoder_id,
                            "robo_abc.embedding_dim": str(int(embedding_dim))},
-            raise_if_key_not_exists=False,
+            raise_if_key_not_exists=False, storage_options=opts,
         )
         info = StoreInfo(DELTA_FORMAT_VERSION, encoder_id, int(embedding_dim), now, now, __version__)
         doc = {**info.to_json(), "table_format": "delta"}
         doc.pop("categories")
-        layout.write_bytes_atomic(root / layout.META_DIR / "info.json", (json.dumps(doc, indent=2) + "\n").encode())
+        data = (json.dumps(doc, indent=2) + "\n").encode()
+        if is_remote(root):
+            (root / layout.META_DIR / "info.json").write_bytes(data)  # one PUT: atomic
+        else:
+            layout.write_bytes_atomic(root / layout.META_DIR / "info.json", data)
 
     def _open_tables(self) -> None:
         deltalake, _ = _deltalake()
         try:
-            mem = deltalake.DeltaTable(str(table_path(self.root, "memory")))
+            opts = delta_storage_options(self.root)
+            mem = deltalake.DeltaTable(str(table_path(self.root, "memory")), storage_options=opts)
             if isinstance(self.as_of, int):
                 if self.as_of > mem.version():
                     raise StoreError(f"store {self.root} has no version {self.as_of}: the latest is {mem.version()}")
@@ -164,7 +171,7 @@ class DeltaMemoryStore(MemoryStore):
             if self.as_of is not None:
                 when = self._commit_time(mem.version())
             for name in SIDE_TABLES:
-                t = deltalake.DeltaTable(str(table_path(self.root, name)))
+                t = deltalake.DeltaTable(str(table_path(self.root, name)), storage_options=opts)
                 if when is not None:
                     try:
                         t.load_as_version(when)
@@ -242,7 +249,7 @@ class DeltaMemoryStore(MemoryStore):
             got = []
             for p, c, n in zip(paths, cats, counts):
                 if n is None:
-                    n = pq.read_metadata(table_path(self.root, table) / p).num_rows
+                    n = pq.read_metadata(str(table_path(self.root, table) / p)).num_rows
                 got.append((p, c, int(n)))
             got.sort()
             self._files = {k: v for k, v in self._files.items() if k[0] != table}
@@ -351,7 +358,7 @@ class DeltaMemoryStore(MemoryStore):
         if got is None:
             path = table_path(self.root, "memory") / rel
             self._footer(path)
-            got = frozenset(pq.read_table(path, columns=["id"]).column("id").to_pylist())
+            got = frozenset(pq.read_table(str(path), columns=["id"]).column("id").to_pylist())
             self._ids[rel] = got
         return got
 
@@ -365,11 +372,16 @@ class DeltaMemoryStore(MemoryStore):
     def _write_file(self, table: pa.Table, base: Path, rel: str, partition: dict | None, data_change: bool = True):
         _, tx = _deltalake()
         path = base / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "wb") as f:
-            pq.write_table(table, f, compression=self.config.compression, row_group_size=self.config.row_group_rows)
-            f.flush()
-            os.fsync(f.fileno())
+        kw = dict(compression=self.config.compression, row_group_size=self.config.row_group_rows)
+        if is_remote(path):
+            with path.open_output() as f:  # one PUT: the object appears whole or not at all
+                pq.write_table(table, f, **kw)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "wb") as f:
+                pq.write_table(table, f, **kw)
+                f.flush()
+                os.fsync(f.fileno())
         st = path.stat()
         stats = {"numRecords": table.num_rows}
         return tx.AddAction(rel, st.st_size, partition or {}, int(time.time() * 1000), data_change,
@@ -440,7 +452,7 @@ class DeltaMemoryStore(MemoryStore):
         if cached is not None and cached.schema.metadata and cached.schema.metadata.get(b"key") == key.encode():
             return cached
         schema = _SIDE_SCHEMAS[name]
-        tables = [pq.read_table(p) for p in parts]
+        tables = [pq.read_table(str(p)) for p in parts]
         t = pa.concat_tables(tables, promote_options="permissive") if tables else schema.empty_table()
         t = t.replace_schema_metadata({"key": key})
         self._side_rows[name] = t
@@ -521,7 +533,7 @@ class DeltaMemoryStore(MemoryStore):
                          if c == category and (base / rel).stat().st_size < self.config.compact_below_bytes]
                 if len(small) < 2:
                     return {"category": category, "merged": 0, "written": []}
-                table = pa.concat_tables([pq.read_table(base / rel, schema=self._schema) for rel, _ in small])
+                table = pa.concat_tables([pq.read_table(str(base / rel), schema=self._schema) for rel, _ in small])
                 actions, written = [], []
                 for chunk in self._chunks(table):
                     act, path = self._write_file(chunk, base, f"category={category}/{self._part_name()}",

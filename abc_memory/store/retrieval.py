@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 from abc_memory.errors import StoreError
 from abc_memory.store.ann import AnnIndex, topk_rows
 from abc_memory.store.hits import Hit
+from abc_memory.store.location import is_remote
 from abc_memory.store.sql import sql_list
 
 _INTERNAL = ("_file", "_row", "_ord")
@@ -66,6 +67,8 @@ class VectorIndex:
             return False
         if cfg.ann_index not in ("auto", "ivf"):
             raise StoreError(f"StoreConfig.ann_index must be 'auto', 'ivf' or 'exact', not {cfg.ann_index!r}")
+        if is_remote(self.store.root):
+            return False  # the index's segments are memory-mapped local files: not next to an s3:// store (yet)
         return self._committed_rows() > cfg.ann_min_rows
 
     def _persists(self) -> bool:
@@ -120,6 +123,8 @@ class VectorIndex:
         dim = self.store.info.embedding_dim
         for p in parts:
             self.store._footer(p)  # a corrupt file is named, not a DuckDB stack trace
+        if parts and is_remote(parts[0]):
+            return self._read_remote(parts)
         if self._con is None:
             self._con = duckdb.connect()
         t = self._con.sql(
@@ -131,6 +136,22 @@ class VectorIndex:
         flat = emb.values.to_numpy(zero_copy_only=False)
         mat = np.ascontiguousarray(flat.reshape(-1, dim), dtype=np.float32)
         return mat, t.drop_columns(["embedding"])
+
+    def _read_remote(self, parts) -> tuple[np.ndarray, pa.Table]:
+        """What :meth:`_read` gives, for parts in object storage (pyarrow reads them; no DuckDB extension)."""
+        dim = self.store.info.embedding_dim
+        schema = self.store._schema
+        light = [f.name for f in schema if f.name not in ("crop", "embedding")]
+        mats, metas = [], []
+        for p in parts:
+            t = pq.read_table(str(p), columns=[*light, "embedding"])
+            emb = t.column("embedding").combine_chunks()
+            mats.append(np.asarray(emb.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(-1, dim))
+            n = t.num_rows
+            t = t.drop_columns(["embedding"]).cast(pa.schema([schema.field(c) for c in light]))
+            metas.append(t.append_column("_file", pa.array([str(p)] * n, pa.string()))
+                         .append_column("_row", pa.array(np.arange(n, dtype=np.int64))))
+        return np.ascontiguousarray(np.concatenate(mats)), pa.concat_tables(metas)
 
     def _drop_exact(self) -> None:
         self.matrix = np.zeros((0, self.store.info.embedding_dim), dtype=np.float32)

@@ -9,6 +9,7 @@ import duckdb
 import pyarrow as pa
 
 from abc_memory.errors import UserError
+from abc_memory.store.location import is_remote
 from abc_memory.store.schema import PROGRESS_SCHEMA, REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
 
 VIEWS_SQL = resources.files("abc_memory.store") / "views.sql"
@@ -19,12 +20,25 @@ def sql_list(paths) -> str:
     return "[" + ", ".join("'" + str(p).replace("'", "''") + "'" for p in paths) + "]"
 
 
+def _remote_source(con, name: str, parts, schema: pa.Schema) -> str:
+    """Parts in object storage: a pyarrow dataset DuckDB scans (projection and filters pushed down), since
+    DuckDB's own S3 reader is an extension it would download. Columns a part lacks read as NULL."""
+    import pyarrow.dataset as ds
+
+    fs = parts[0].fs
+    dataset = ds.dataset([p.fs_path for p in parts], schema=schema, format="parquet", filesystem=fs)
+    con.register(f"_parts_{name}", dataset)
+    return f"_parts_{name}"
+
+
 def _source(con, name: str, parts, schema: pa.Schema, all_columns: bool = False) -> str:
     """A relation over ``parts``. ``all_columns``: every column of ``schema`` is there, null in parts
     written before it existed (a table that gained a column in a minor format version)."""
     con.register(f"_empty_{name}", schema.empty_table())
     if not parts:
         return f"_empty_{name}"
+    if is_remote(parts[0]):
+        return _remote_source(con, name, parts, schema)
     scan = f"read_parquet({sql_list(parts)}, union_by_name = true)"
     if all_columns:
         return f"(SELECT * FROM {scan} UNION ALL BY NAME SELECT * FROM _empty_{name})"

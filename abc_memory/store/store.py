@@ -36,6 +36,7 @@ from abc_memory.errors import StoreError
 from abc_memory.store import layout
 from abc_memory.store.categories import category_name
 from abc_memory.store.hits import Hit
+from abc_memory.store.location import is_remote, store_location
 from abc_memory.store.schema import (
     FORMAT_MAJOR,
     FORMAT_VERSION,
@@ -228,14 +229,22 @@ class MemoryStore:
         cls, root: str | Path, *, encoder_id: str, embedding_dim: int, config: StoreConfig | None = None
     ) -> MemoryStore:
         """Create a store, or open an existing one made with the same encoder."""
-        root = Path(root)
+        root = store_location(root)
         config = config or StoreConfig()
         info_path = root / layout.META_DIR / "info.json"
         if config.table_format not in ("delta", "journal"):
             raise StoreError(f"StoreConfig.table_format must be 'delta' or 'journal', not {config.table_format!r}")
+        if is_remote(root) and config.table_format != "delta":
+            raise StoreError(f"{root}: format 1.x (table_format='journal') needs a local folder; object storage "
+                             f"takes format 2.x (table_format='delta')")
         if not info_path.exists() and config.table_format == "delta":
+            import contextlib
+
             (root / layout.META_DIR).mkdir(parents=True, exist_ok=True)
-            with FileLock(str(root / layout.META_DIR / "store.lock"), timeout=config.lock_timeout_s):
+            # creating twice at once is harmless (the tables are made with mode='ignore'): no lock remotely
+            lock = contextlib.nullcontext() if is_remote(root) else \
+                FileLock(str(root / layout.META_DIR / "store.lock"), timeout=config.lock_timeout_s)
+            with lock:
                 if not info_path.exists():
                     TABLE_FORMATS[2].create_delta(root, encoder_id=encoder_id, embedding_dim=embedding_dim,
                                                   config=config)
@@ -259,9 +268,9 @@ class MemoryStore:
     @classmethod
     def open(cls, root: str | Path, *, readonly: bool = True, config: StoreConfig | None = None,
              as_of=None) -> MemoryStore:
-        """Open a store of either format. ``as_of``: a version number or timestamp to read the memory as it
-        was then (Delta stores only; read-only)."""
-        root = Path(root)
+        """Open a store of either format. ``root``: a folder or ``s3://bucket/prefix``. ``as_of``: a version
+        number or timestamp to read the memory as it was then (Delta stores only; read-only)."""
+        root = store_location(root)
         if not root.exists():
             raise StoreError(f"no memory store at {root} (folder does not exist)")
         info = _read_info(root)
@@ -349,7 +358,7 @@ class MemoryStore:
         meta = self._footers.get(key)
         if meta is None:
             try:
-                meta = pq.read_metadata(path)
+                meta = pq.read_metadata(str(path))
             except Exception as exc:  # noqa: BLE001 - any footer failure means a bad file
                 rel = path.relative_to(self.root)
                 raise StoreError(
@@ -641,6 +650,9 @@ class MemoryStore:
             return path
         doc = {"config_hash": config_hash, "stage": stage, "pipeline_version": PIPELINE_VERSION,
                "saved_at": _now_iso(), "config": config}
+        if is_remote(self.root):  # one PUT is atomic: no temporary name needed
+            path.write_bytes((json.dumps(doc, indent=2, sort_keys=True) + "\n").encode())
+            return path
         with self._locked():  # a writer's recovery removes orphaned temporary files: not this one
             folder.mkdir(parents=True, exist_ok=True)
             tmp = folder / f"{layout.TMP_PREFIX}{uuid.uuid4().hex}.json"
@@ -660,7 +672,7 @@ class MemoryStore:
             if p.name.startswith(layout.TMP_PREFIX):
                 continue
             try:
-                out[p.stem] = json.loads(p.read_text())
+                out[p.name.removesuffix(".json")] = json.loads(p.read_text())
             except (OSError, json.JSONDecodeError) as exc:
                 raise StoreError(f"stored config {p} cannot be read: {exc}") from None
         return out

@@ -1,0 +1,152 @@
+"""The store on S3-compatible object storage: a real S3 server (moto's server mode) on loopback, started
+here; writers in separate processes, a SIGKILLed writer, DuckDB SQL and retrieval over ``s3://``."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from abc_memory.errors import StoreError
+from abc_memory.store import MemoryStore, StoreConfig
+from abc_memory.store.testing import random_records
+
+DIM = 16
+BUCKET = "robo-abc-test"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def s3_server():
+    """A moto S3 server on loopback for this module, and the environment a client needs to reach it."""
+    server = Path(sys.executable).with_name("moto_server")
+    port = _free_port()
+    proc = subprocess.Popen([str(server), "-H", "127.0.0.1", "-p", str(port)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    env = {"AWS_ENDPOINT_URL": f"http://127.0.0.1:{port}", "AWS_ACCESS_KEY_ID": "test",
+           "AWS_SECRET_ACCESS_KEY": "test", "AWS_REGION": "us-east-1", "AWS_ALLOW_HTTP": "true"}
+    import boto3
+
+    client = boto3.client("s3", endpoint_url=env["AWS_ENDPOINT_URL"], aws_access_key_id="test",
+                          aws_secret_access_key="test", region_name="us-east-1")
+    for _ in range(200):
+        try:
+            client.create_bucket(Bucket=BUCKET)
+            break
+        except Exception:  # noqa: BLE001 - the server is still starting
+            if proc.poll() is not None:
+                raise RuntimeError("moto_server exited at start") from None
+            time.sleep(0.1)
+    else:
+        proc.kill()
+        raise RuntimeError("moto_server did not answer within 20 s")
+    yield env
+    proc.kill()
+    proc.wait()
+
+
+@pytest.fixture
+def s3_root(s3_server, monkeypatch):
+    from abc_memory.store import location
+
+    for k, v in s3_server.items():
+        monkeypatch.setenv(k, v)
+    location._FS_CACHE.clear()  # a filesystem made for another server's endpoint
+    yield f"s3://{BUCKET}/{uuid.uuid4().hex[:8]}/store"
+    location._FS_CACHE.clear()
+
+
+def new_store(root, **cfg) -> MemoryStore:
+    return MemoryStore.create(root, encoder_id="test-encoder", embedding_dim=DIM, config=StoreConfig(**cfg))
+
+
+def test_a_store_on_s3_appends_queries_and_travels_in_time(s3_root):
+    store = new_store(s3_root)
+    assert store.table_format == "delta" and str(store.root) == s3_root
+    recs = random_records(30, dim=DIM, categories=["cup", "knife"], seed=1)
+    store.append(recs[:20], rejects=[{"source_uri": "/v/a.mp4", "stage": "decode", "reason": "x"}],
+                 sources=[{"source_uri": "/v/a.mp4", "source_hash": "h", "category": "cup", "records": 20,
+                           "events": 21, "rejected": 1, "config_hash": "c", "pipeline_version": "p"}])
+    store.append(recs[20:])
+    assert store.append(recs).added == 0
+    reader = MemoryStore.open(s3_root)
+    assert reader.count() == 30 and reader.categories() == ["cup", "knife"]
+    got = reader.sql("SELECT category, count(*) AS n FROM memory GROUP BY 1 ORDER BY 1").to_pylist()
+    assert got == [{"category": c, "n": sum(r["category"] == c for r in recs)} for c in ("cup", "knife")]
+    assert reader.seen_sources() == {"/v/a.mp4": "h"} and reader.rejects().num_rows == 1
+    hits = reader.retrieve(recs[3]["embedding"], k=3)[0]
+    assert hits[0].id == recs[3]["id"] and hits[0].score == pytest.approx(1.0, abs=1e-5)
+    assert reader.load_crop(hits[0]).shape == (16, 16, 3)
+    old = MemoryStore.open(s3_root, as_of=1)
+    assert old.count() == 20
+    assert [h["records"] for h in reader.history()[:2]] == [10, 20]
+    store.save_config("abc", {"k": 1})
+    assert reader.stored_configs()["abc"]["config"] == {"k": 1}
+
+
+def test_journal_format_is_refused_on_s3(s3_root):
+    with pytest.raises(StoreError, match="local folder"):
+        new_store(s3_root, table_format="journal")
+
+
+WRITER = """
+import sys
+from abc_memory.store import MemoryStore, StoreConfig
+from abc_memory.store.testing import random_records
+root, seed, batches = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+store = MemoryStore.create(root, encoder_id="test-encoder", embedding_dim=16, config=StoreConfig(part_max_bytes=4000))
+recs = random_records(10 * batches, dim=16, categories=["cup", "knife"], seed=seed)
+for b in range(batches):
+    uri = f"/v/{seed}-{b}.mp4"
+    store.append(recs[b * 10:(b + 1) * 10],
+                 rejects=[{"source_uri": uri, "stage": "decode", "reason": "test"}],
+                 sources=[{"source_uri": uri, "source_hash": "h", "category": "cup", "records": 10, "events": 11,
+                           "rejected": 1, "config_hash": "c", "pipeline_version": "p"}])
+print("done", flush=True)
+"""
+
+
+def _writer(root, seed, batches, crash_at=None):
+    env = dict(os.environ)
+    env.pop("ROBO_ABC_STORE_CRASH_AT", None)
+    if crash_at:
+        env["ROBO_ABC_STORE_CRASH_AT"] = crash_at
+    return subprocess.Popen([sys.executable, "-c", WRITER, root, str(seed), str(batches)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def test_writer_processes_at_once_on_s3_lose_nothing(s3_root):
+    """No lock file exists on S3: the writers meet only in Delta's conditional-put commits. Two of them
+    write the same records (seed 7): each record is stored once."""
+    new_store(s3_root)
+    procs = [_writer(s3_root, seed, 4) for seed in (7, 7, 8)]
+    assert all(p.wait(timeout=300) == 0 for p in procs), [p.stderr.read().decode()[-1000:] for p in procs]
+    store = MemoryStore.open(s3_root)
+    assert store.count() == 80
+    assert store.sql("SELECT count(DISTINCT id) AS n FROM memory").column("n")[0].as_py() == 80
+    assert len(store.seen_sources()) == 8 and store.rejects().num_rows == 8
+
+
+def test_a_sigkilled_writer_on_s3_then_a_rerun_completes(s3_root):
+    new_store(s3_root)
+    p = _writer(s3_root, 3, 1, crash_at="after_memory_commit")
+    assert p.wait(timeout=120) == -9, p.stderr.read().decode()
+    seen = MemoryStore.open(s3_root)
+    assert seen.count() == 10 and seen.seen_sources() == {}
+    assert _writer(s3_root, 3, 1).wait(timeout=120) == 0
+    after = MemoryStore.open(s3_root)
+    assert after.count() == 10 and after.rejects().num_rows == 1 and list(after.seen_sources()) == ["/v/3-0.mp4"]
+    q = np.ones(DIM, np.float32)
+    assert len(after.retrieve(q, k=20)[0]) == 10
