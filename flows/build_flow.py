@@ -36,6 +36,7 @@ Why it is shaped like this:
 # No ``from __future__ import annotations`` here: Prefect builds each flow's parameter model from
 # these annotations, and a deployment's runner could not resolve the string "BuildConfig | dict".
 import hashlib
+import os
 import time
 from dataclasses import dataclass
 from functools import lru_cache
@@ -47,6 +48,7 @@ from prefect import flow, task
 from abc_memory.contact.config import BuildConfig
 from abc_memory.detections.ids import DETECTORS
 from abc_memory.errors import InputError, UserError
+from abc_memory.store.location import is_remote, resolve_root
 
 RUNNERS = ("threads", "processes", "dask")
 RESULTS_DIR = ".prefect-results"
@@ -411,12 +413,18 @@ def make_task_runner(runner: str = "threads", *, dask_address: str | None = None
 
 
 def result_storage_slug(store_root: str | Path, results_dir: str = RESULTS_DIR) -> str:
-    """A LocalFileSystem block for ``<store>/.prefect-results``, saved on the API (Prefect 3 requires that)."""
+    """A LocalFileSystem block for ``<store>/.prefect-results``, saved on the API (Prefect 3 requires that).
+    A store in object storage keeps Prefect's results in a local folder named after it (``$ROBO_ABC_RESULTS_DIR``,
+    default ``~/.cache/robo-abc/prefect-results/``): a lost one costs a rebuild, which the store deduplicates."""
     from prefect.filesystems import LocalFileSystem
 
-    root = Path(store_root).resolve()
-    name = "robo-abc-results-" + hashlib.sha256(str(root).encode()).hexdigest()[:16]
-    basepath = root / results_dir
+    root = resolve_root(store_root)
+    name = "robo-abc-results-" + hashlib.sha256(root.encode()).hexdigest()[:16]
+    if is_remote(root):
+        cache = os.environ.get("ROBO_ABC_RESULTS_DIR") or str(Path.home() / ".cache" / "robo-abc" / "prefect-results")
+        basepath = Path(cache).resolve() / name
+    else:
+        basepath = Path(root) / results_dir
     basepath.mkdir(parents=True, exist_ok=True)
     try:
         LocalFileSystem(basepath=str(basepath)).save(name, overwrite=True)
@@ -494,7 +502,7 @@ def run_jobs(jobs: list[dict], *, store: str, runner: str, dask_address: str | N
         for j in jobs:
             video_labels(j["path"], j.get("clip_dir"), annotations)
     enc = load_encoder(encoder, encoder_path)
-    store_root = str(Path(store).resolve())
+    store_root = resolve_root(store)
     MemoryStore.create(store_root, encoder_id=enc.id, embedding_dim=enc.dim).save_config(
         config_hash(cfg), cfg.to_dict())  # kept even when every video is cached or already in the store
     t = build_video_task.with_options(

@@ -173,7 +173,9 @@ def _preflight(store: str, options: dict) -> None:
     if options.get("detections") and not Path(options["detections"]).exists():
         raise UserError(f"{options['detections']}: no such detections file or folder")
     enc = load_encoder(options["encoder"], options.get("encoder_path"))
-    if (Path(store) / "meta" / "info.json").exists():
+    from abc_memory.store.location import store_location
+
+    if (store_location(store) / "meta" / "info.json").exists():
         MemoryStore.create(store, encoder_id=enc.id, embedding_dim=enc.dim)  # StoreError on mismatch
 
 

@@ -111,8 +111,10 @@ def render_markdown(summaries: list[dict], *, meta: dict) -> str:
 
 def write_report(store_root: str | Path, markdown: str, *, run_id: str = "", now: datetime | None = None) -> Path:
     """Write the report beside the store, under a name that sorts by time; never overwrites another."""
+    from abc_memory.store.location import is_remote, store_location
+
     now = now or datetime.now(UTC)
-    folder = Path(store_root) / REPORTS_DIR
+    folder = store_location(store_root) / REPORTS_DIR
     folder.mkdir(parents=True, exist_ok=True)
     stem = f"run-{now.strftime('%Y%m%dT%H%M%SZ')}" + (f"-{run_id[:8]}" if run_id else "")
     path = folder / f"{stem}.md"
@@ -120,6 +122,9 @@ def write_report(store_root: str | Path, markdown: str, *, run_id: str = "", now
     while path.exists():
         path = folder / f"{stem}-{n}.md"
         n += 1
+    if is_remote(path):
+        path.write_text(markdown)  # one PUT: atomic
+        return path
     tmp = path.with_name(f".tmp-{path.name}")
     tmp.write_text(markdown)
     tmp.replace(path)

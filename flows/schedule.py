@@ -40,7 +40,9 @@ def schedule_kwargs(cron: str | None, interval: float | None) -> dict:
 
 def deployment_parameters(inbox: str | Path, store: str | Path, **options) -> dict:
     """The flow parameters the deployment runs with (absolute paths: runs start in another process)."""
-    inbox, store = Path(inbox).resolve(), Path(store).resolve()
+    from abc_memory.store.location import resolve_root
+
+    inbox, store = Path(inbox).resolve(), resolve_root(store)
     if not inbox.is_dir():
         raise UserError(f"inbox {inbox} is not a folder (expected <inbox>/<category>/<video>)")
     import dataclasses

@@ -35,6 +35,13 @@ def store_location(root) -> Path | ObjectPath:
     return Path(root)
 
 
+def resolve_root(root) -> str:
+    """A store root as flows pass it to other processes: an absolute folder, or the ``s3://`` URI as given."""
+    if is_remote(root):
+        return str(ObjectPath(str(root)))
+    return str(Path(root).resolve())
+
+
 def delta_storage_options(root) -> dict[str, str] | None:
     """delta-rs storage options for a store root (None: local)."""
     if not is_remote(root):

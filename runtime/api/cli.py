@@ -54,8 +54,9 @@ def _run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from abc_memory.errors import UserError
+    from abc_memory.store.location import is_remote
 
-    if not Path(args.store).is_dir():
+    if not is_remote(args.store) and not Path(args.store).is_dir():
         raise UserError(f"{args.store}: no such store folder")
     if not (0 < args.port < 65536):
         raise UserError(f"--port {args.port}: must be 1-65535")

@@ -355,3 +355,12 @@ def test_one_config_file_gives_the_same_memory_from_build_and_flows_run(referenc
     assert main(["flows", "run", "--inbox", str(inbox), "--store", str(by_flow), "--set", "query.top_k=2"]) == 2
     assert "does not use stage [query]" in capsys.readouterr().err
     assert _file_digests(by_build) == before
+
+
+def test_dask_local_cluster_builds_straight_into_s3(reference, inbox, s3_root):
+    """2 Dask worker processes writing the memory to object storage (a moto S3 server on loopback): the
+    same memory as the thread runner's local store."""
+    _same_memory_as_reference(reference, inbox, s3_root, "dask")
+    from abc_memory.store import MemoryStore
+
+    assert MemoryStore.open(s3_root).table_format == "delta"
