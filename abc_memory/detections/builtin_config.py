@@ -119,9 +119,6 @@ class BuiltinDetectorConfig:
     hand_colour_blur_px: int = 3
     #: a moving region within this many px of the frame border enters the view there (an arm)
     arm_entry_px: int = 8
-    #: ... of the border of the region where the clip's background is known (the foreground stops short
-    #: of the frame border by the warped background's eroded rim); False: of the frame border only
-    arm_entry_from_cover: bool = True
     ransac_px: float = 3.0
     min_inliers: int = 25
     #: background = median of the registered frames in [0, background_until * n)
