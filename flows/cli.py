@@ -88,6 +88,23 @@ def register(subparsers) -> None:
                        help="skip entries modified less than this long ago (default 5 here; = flows.settle_seconds)")
     _common(serve, json_flag=False)
     serve.set_defaults(func=cmd_serve)
+
+    comp = sub.add_parser("compact", help="merge small part files and vacuum, now or on a schedule",
+                          description="Merge the small part files of every category that has --min-files of them "
+                          "(one Delta commit per category: readers never see a half-compacted state), then vacuum "
+                          "files no version of the last --retention-hours needs. With --cron or --interval, serve "
+                          "it on that schedule (needs a Prefect server).")
+    comp.add_argument("--store", required=True, metavar="DIR|s3://BUCKET/PREFIX")
+    comp.add_argument("--min-files", type=int, default=8, help="compact a category with this many small files (8)")
+    comp.add_argument("--retention-hours", type=float, default=None,
+                      help="vacuum files unreferenced this long (default StoreConfig's 168); time travel before it ends")
+    comp.add_argument("--no-vacuum", action="store_true", help="merge only; delete nothing")
+    cwhen = comp.add_mutually_exclusive_group()
+    cwhen.add_argument("--cron", metavar="EXPR", help='serve on a cron schedule, e.g. "0 3 * * *"')
+    cwhen.add_argument("--interval", type=float, metavar="SECONDS", help="serve every SECONDS")
+    comp.add_argument("--name", default="robo-abc-compact", help="deployment name when served")
+    comp.add_argument("--json", action="store_true", help="print the run summary as JSON")
+    comp.set_defaults(func=cmd_compact)
     flows.set_defaults(func=lambda args: (flows.print_help(), 0)[1])
 
 
@@ -268,4 +285,32 @@ def cmd_serve(args) -> int:
     discover_inbox(args.inbox, strict=True)  # a badly named folder is named now, not in every scheduled run
     _preflight(args.store, opts)
     serve_inbox(args.inbox, args.store, cron=args.cron, interval=args.interval, name=args.name, **opts)
+    return 0
+
+
+def cmd_compact(args) -> int:
+    import json
+
+    from abc_memory.errors import UserError
+    from abc_memory.store import MemoryStore
+    from flows.compact_flow import compact_memory_flow, serve_compaction
+
+    _prefect_env()
+    if args.min_files < 2:
+        raise UserError(f"--min-files must be at least 2, got {args.min_files}")
+    MemoryStore.open(args.store, readonly=False)  # a missing or foreign store is one line here
+    params = {"min_files": args.min_files, "vacuum": not args.no_vacuum, "retention_hours": args.retention_hours}
+    if args.cron or args.interval:
+        serve_compaction(args.store, cron=args.cron, interval=args.interval, name=args.name, **params)
+        return 0
+    from abc_memory.store.location import resolve_root
+
+    out = _call_flow(compact_memory_flow, store=resolve_root(args.store), **params)
+    if args.json:
+        print(json.dumps(out, indent=2, default=str))
+        return 0
+    merged = ", ".join(f"{c}: {r['merged']} files" for c, r in out["compacted"].items()) or "none due"
+    print(f"{out['store']}: compacted {len(out['compacted'])} of {len(out['small_files_before'])} categories "
+          f"({merged}); vacuum deleted {sum(out['vacuumed'].values())} files; version {out['version']}, "
+          f"{out['records']} records")
     return 0
