@@ -27,7 +27,7 @@ def small_files(store: MemoryStore) -> dict[str, int]:
     limit = store.config.compact_below_bytes
     out: dict[str, int] = {}
     for cat in store.categories():
-        out[cat] = sum(1 for p in store.part_files("memory", cat) if p.stat().st_size < limit)
+        out[cat] = sum(1 for p in store.part_files("memory", cat) if store.part_size(p) < limit)
     return out
 
 

@@ -119,6 +119,7 @@ class DeltaMemoryStore(MemoryStore):
         self._files: dict[tuple[str, int], list[tuple[str, str | None, int]]] = {}
         self._ids: dict[str, frozenset] = {}
         self._side_rows: dict[str, pa.Table] = {}
+        self._sizes: dict[str, int] = {}  # data file -> bytes, from the log (no stat call, no HEAD request)
         self._synced = False  # False: read the logs on the next look
         self._open_tables()
 
@@ -246,6 +247,9 @@ class DeltaMemoryStore(MemoryStore):
                     else [None] * len(paths))
             counts = (acts.column("num_records").to_pylist() if "num_records" in acts.column_names
                       else [None] * len(paths))
+            base = table_path(self.root, table)
+            for p, size in zip(paths, acts.column("size_bytes").to_pylist()):
+                self._sizes[str(base / p)] = int(size)
             got = []
             for p, c, n in zip(paths, cats, counts):
                 if n is None:
@@ -304,6 +308,14 @@ class DeltaMemoryStore(MemoryStore):
     def table_format(self) -> str:
         return "delta"
 
+    def part_size(self, path) -> int:
+        got = self._sizes.get(str(path))
+        return got if got is not None else super().part_size(path)
+
+    def part_keys(self, parts) -> list[tuple[str, int, int]]:
+        """Files of a Delta table never change under one name: the log's size identifies them."""
+        return [(str(p), self.part_size(p), 0) for p in parts]
+
     def all_part_files(self) -> list[Path]:
         return [p for kind in ("memory", *SIDE_TABLES) for p in self.part_files(kind)]
 
@@ -353,6 +365,13 @@ class DeltaMemoryStore(MemoryStore):
                              + (f" (as of {self.as_of})" if self.as_of is not None else ""))
         return DeltaMemoryStore._Writer(self)
 
+    def _category(self, name: str) -> str:
+        """The category rule, except for a name the log already holds (made under an older, looser rule)."""
+        cat = str(name).strip().lower()
+        if cat and "/" not in cat and "\\" not in cat and not cat.startswith(".") and cat in self.info.categories:
+            return cat
+        return _validate_category(name)
+
     def _ids_of(self, rel: str) -> frozenset:
         got = self._ids.get(rel)
         if got is None:
@@ -364,9 +383,15 @@ class DeltaMemoryStore(MemoryStore):
 
     def _existing_ids(self, category: str) -> set[str]:
         ids: set[str] = set()
-        for rel, c, _ in self._actions("memory"):
-            if c == category:
-                ids.update(self._ids_of(rel))
+        rels = [rel for rel, c, _ in self._actions("memory") if c == category]
+        missing = [r for r in rels if r not in self._ids]
+        if len(missing) > 1:  # one read per file, latency-bound on object storage: side by side
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(min(16, len(missing))) as pool:
+                list(pool.map(self._ids_of, missing))
+        for rel in rels:
+            ids.update(self._ids_of(rel))
         return ids
 
     def _write_file(self, table: pa.Table, base: Path, rel: str, partition: dict | None, data_change: bool = True):
@@ -376,16 +401,30 @@ class DeltaMemoryStore(MemoryStore):
         if is_remote(path):
             with path.open_output() as f:  # one PUT: the object appears whole or not at all
                 pq.write_table(table, f, **kw)
+                size = f.tell()
         else:
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "wb") as f:
                 pq.write_table(table, f, **kw)
                 f.flush()
                 os.fsync(f.fileno())
-        st = path.stat()
+                size = f.tell()
         stats = {"numRecords": table.num_rows}
-        return tx.AddAction(rel, st.st_size, partition or {}, int(time.time() * 1000), data_change,
+        if "id" in table.column_names and partition:  # a memory file: its ids are known without reading it
+            self._ids[rel] = frozenset(table.column("id").to_pylist())
+        return tx.AddAction(rel, int(size), partition or {}, int(time.time() * 1000), data_change,
                             json.dumps(stats)), path
+
+    def _write_files(self, base, jobs) -> tuple[list, list]:
+        """Write a commit's files side by side (object storage: one PUT each, latency-bound)."""
+        if len(jobs) < 2:
+            got = [self._write_file(t, base, rel, part) for t, rel, part in jobs]
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(min(8, len(jobs))) as pool:
+                got = list(pool.map(lambda j: self._write_file(j[0], base, j[1], j[2]), jobs))
+        return [a for a, _ in got], [p for _, p in got]
 
     def _commit_actions(self, name: str, actions: list, *, txns=(), metadata: dict | None = None) -> None:
         _, tx = _deltalake()
@@ -394,16 +433,18 @@ class DeltaMemoryStore(MemoryStore):
         t.create_write_transaction(actions, mode="append", schema=t.schema(),
                                    partition_by=["category"] if name == "memory" else None,
                                    commit_properties=props)
-        self._synced = False
+        # the handle now reads the version just written; a later commit by another writer shows up in the
+        # next-version look of _update (and a conflicting one fails the next commit, which then re-reads)
 
     def _commit_memory(self, by_cat: dict[str, list[dict]], result: AppendResult, metadata: dict) -> None:
         _, tx = _deltalake()
         base = table_path(self.root, "memory")
         for attempt in range(self.config.commit_retries):
-            self._synced = False
+            if attempt:
+                self._synced = False  # a conflict: read everything committed since
             self._update()
             mem = self._tables["memory"]
-            actions, written, txns = [], [], []
+            jobs, txns = [], []
             added = skipped = 0
             for cat, rows in sorted(by_cat.items()):
                 seen = self._existing_ids(cat)
@@ -418,13 +459,11 @@ class DeltaMemoryStore(MemoryStore):
                     continue
                 table = self._records_table(fresh)
                 for chunk in self._chunks(table):
-                    rel = f"category={cat}/{self._part_name()}"
-                    act, path = self._write_file(chunk, base, rel, {"category": cat})
-                    actions.append(act)
-                    written.append(path)
+                    jobs.append((chunk, f"category={cat}/{self._part_name()}", {"category": cat}))
                 app = _APP_PREFIX + cat
                 txns.append(tx.Transaction(app, int(mem.transaction_version(app) or 0) + 1))
                 added += len(fresh)
+            actions, written = self._write_files(base, jobs)
             _crash_point("after_files")
             if not actions:
                 result.added, result.skipped = 0, skipped
@@ -446,17 +485,15 @@ class DeltaMemoryStore(MemoryStore):
         raise StoreError(f"commit to store {self.root} kept conflicting with other writers")
 
     def _side_existing(self, name: str) -> pa.Table:
-        parts = self.part_files(name)
-        key = "|".join(str(p) for p in parts)
-        cached = self._side_rows.get(name)
-        if cached is not None and cached.schema.metadata and cached.schema.metadata.get(b"key") == key.encode():
-            return cached
-        schema = _SIDE_SCHEMAS[name]
-        tables = [pq.read_table(str(p)) for p in parts]
-        t = pa.concat_tables(tables, promote_options="permissive") if tables else schema.empty_table()
-        t = t.replace_schema_metadata({"key": key})
-        self._side_rows[name] = t
-        return t
+        """The side table's rows as committed now (each immutable file read once)."""
+        tables = []
+        for p in self.part_files(name):
+            t = self._side_rows.get(str(p))
+            if t is None:
+                t = pq.read_table(str(p))
+                self._side_rows[str(p)] = t
+            tables.append(t)
+        return pa.concat_tables(tables, promote_options="permissive") if tables else _SIDE_SCHEMAS[name].empty_table()
 
     @staticmethod
     def _row_key(row: dict) -> tuple:
@@ -478,8 +515,9 @@ class DeltaMemoryStore(MemoryStore):
         if not keep:
             return 0
         table = table.take(pa.array(keep))
-        act, _ = self._write_file(table, table_path(self.root, name), self._part_name(), None)
+        act, path = self._write_file(table, table_path(self.root, name), self._part_name(), None)
         self._commit_actions(name, [act], metadata=metadata)
+        self._side_rows[str(path)] = table
         return table.num_rows
 
     def append(self, records: list[dict] = (), *, rejects: list[dict] = (), sources: list[dict] = (),
@@ -487,8 +525,12 @@ class DeltaMemoryStore(MemoryStore):
         """Append records and side rows: memory first, sources last; known ids and rows are skipped."""
         records = list(records)
         by_cat: dict[str, list[dict]] = {}
+        names: dict[str, str] = {}
         for r in records:
-            by_cat.setdefault(_validate_category(r.get("category", ""), self.root), []).append(r)
+            raw = str(r.get("category", ""))
+            if raw not in names:
+                names[raw] = self._category(raw)
+            by_cat.setdefault(names[raw], []).append(r)
         side = {
             "rejects": self._side_table(list(rejects), REJECT_SCHEMA, "reject") if rejects else None,
             "progress": self._side_table(list(progress), PROGRESS_SCHEMA, "progress") if progress else None,
@@ -511,7 +553,6 @@ class DeltaMemoryStore(MemoryStore):
                     elif name == "sources":
                         result.sources = n
                     _crash_point(f"after_{name}_commit")
-            self._synced = False
             self._update()
         if result.added:
             self._maintain_index()
@@ -530,7 +571,7 @@ class DeltaMemoryStore(MemoryStore):
                 mem = self._tables["memory"]
                 base = table_path(self.root, "memory")
                 small = [(rel, n) for rel, c, n in self._actions("memory")
-                         if c == category and (base / rel).stat().st_size < self.config.compact_below_bytes]
+                         if c == category and self.part_size(base / rel) < self.config.compact_below_bytes]
                 if len(small) < 2:
                     return {"category": category, "merged": 0, "written": []}
                 table = pa.concat_tables([pq.read_table(str(base / rel), schema=self._schema) for rel, _ in small])
@@ -542,7 +583,7 @@ class DeltaMemoryStore(MemoryStore):
                     written.append(path)
                 now = int(time.time() * 1000)
                 for rel, _ in small:
-                    actions.append(tx.RemoveAction(rel, False, now, (base / rel).stat().st_size,
+                    actions.append(tx.RemoveAction(rel, False, now, self.part_size(base / rel),
                                                    {"category": category}))
                 app = _APP_PREFIX + category
                 try:

@@ -95,7 +95,7 @@ class VectorIndex:
         for attempt in range(3):  # a concurrent commit may rename a file we just listed
             try:
                 parts = self.store.part_files("memory")
-                pkey = tuple((str(p), st.st_size, st.st_mtime_ns) for p in parts for st in [p.stat()])
+                pkey = tuple(self.store.part_keys(parts))
                 if pkey != self._parts_key and self._want_ann():
                     self._drop_exact()
                     if self.ann is None:

@@ -47,7 +47,13 @@ def _source(con, name: str, parts, schema: pa.Schema, all_columns: bool = False)
 
 def connect(store) -> duckdb.DuckDBPyConnection:
     con = duckdb.connect()
-    for p in store.part_files("memory"):
+    parts = store.part_files("memory")
+    if parts and is_remote(parts[0]):  # one round trip per footer: side by side
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(16) as pool:
+            list(pool.map(store._footer, parts))
+    for p in parts:
         store._footer(p)  # name a corrupt file before DuckDB trips over it
     sql = VIEWS_SQL.read_text()
     sql = sql.replace("{memory_source}", _source(con, "memory", store.part_files("memory"),

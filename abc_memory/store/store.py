@@ -334,6 +334,14 @@ class MemoryStore:
         """Every committed data file of every table."""
         return layout.visible_parts(self.root)
 
+    def part_size(self, path) -> int:
+        """Bytes of a committed data file."""
+        return path.stat().st_size
+
+    def part_keys(self, parts) -> list[tuple[str, int, int]]:
+        """(path, size, mtime) of each part: what tells a reader that a file changed."""
+        return [(str(p), st.st_size, st.st_mtime_ns) for p in parts for st in [p.stat()]]
+
     def after_quarantine(self) -> None:
         """Make the store's own record of its files forget the ones moved aside."""
         self._footers.clear()
@@ -353,8 +361,7 @@ class MemoryStore:
         return parts
 
     def _footer(self, path: Path) -> pq.FileMetaData:
-        st = path.stat()
-        key = (str(path), st.st_size, st.st_mtime_ns)
+        key = self.part_keys([path])[0]
         meta = self._footers.get(key)
         if meta is None:
             try:
@@ -750,7 +757,7 @@ class MemoryStore:
             "records": sum(c["records"] for c in cats),
             "categories": cats,
             "part_files": len(parts),
-            "bytes": sum(p.stat().st_size for p in parts),
+            "bytes": sum(self.part_size(p) for p in parts),
             "sources": n_sources,
             "rejects": rejects,
             "updated_at": self.info.updated_at,
