@@ -49,8 +49,10 @@ DIM = 512
 N_CATEGORIES = 50
 K = 5
 CHUNK = 20000  # records per append (a multiple of N_CATEGORIES: chunk row i is category i % 50)
-STORE_FORMAT = 2  # bump when the way a benchmark store is made changes (its marker then no longer matches)
+STORE_FORMAT = 3  # 3: Delta Lake tables (store format 2.x). Bump when the way a benchmark store is made changes (its marker then no longer matches)
 GOAL_P50_MS, GOAL_RECALL, GOAL_COLD_MS = 5.0, 0.95, 1000.0
+GOAL_COMMIT_SLOWDOWN_MS = 50.0  # a commit of 100 records makes the next query at most this much slower
+COMMIT_RECORDS, COMMIT_REPS = 100, 3
 
 
 # ---------------------------------------------------------------- data
@@ -182,6 +184,39 @@ def worker_query(root: str, mode: str, qfile: str, filtered: bool) -> dict:
             "anon_mb": peak_rss_mb("RssAnon")}
 
 
+def worker_commit(root: str, qfile: str) -> dict:
+    """A serving reader and a writer on one store: the reader's query just before a commit of 100 records
+    and the first one after it (the reader picks the commit up on that query)."""
+    d = np.load(qfile)
+    q = d["q"]
+    reader = MemoryStore.open(root, readonly=True, config=StoreConfig(ann_index="auto"))
+    writer = MemoryStore.open(root, readonly=False, config=StoreConfig(ann_index="auto"))
+    for qi in q[:20]:
+        reader.retrieve(qi, k=K)
+    cats = [f"cat{i:02d}" for i in range(N_CATEGORIES)]
+    reps = []
+    for rep in range(COMMIT_REPS):
+        before = []
+        for qi in q[20 + 10 * rep:25 + 10 * rep]:
+            t = time.perf_counter()
+            reader.retrieve(qi, k=K)
+            before.append((time.perf_counter() - t) * 1e3)
+        recs = random_records(COMMIT_RECORDS, dim=DIM, categories=cats, seed=10**9 + rep, encoder_id="bench-random")
+        t = time.perf_counter()
+        writer.append(recs)
+        commit_s = time.perf_counter() - t
+        after = []
+        for qi in q[25 + 10 * rep:27 + 10 * rep]:
+            t = time.perf_counter()
+            hits = reader.retrieve(qi, k=K)[0]
+            after.append((time.perf_counter() - t) * 1e3)
+        assert reader.count() == writer.count(), "the reader saw the commit"
+        reps.append({"before_ms": round(before[-1], 2), "after_ms": round(after[0], 2),
+                     "second_after_ms": round(after[1], 2), "commit_s": round(commit_s, 3),
+                     "slowdown_ms": round(after[0] - before[-1], 2), "hits": len(hits)})
+    return {"reps": reps, "version": getattr(reader, "version", None)}
+
+
 def run_worker(*args: str) -> dict:
     out = subprocess.run([sys.executable, __file__, "--worker", *args], capture_output=True, text=True)
     if out.returncode != 0:
@@ -242,6 +277,21 @@ def bench_one(data: str, n: int, nq: int, seed: int) -> list[dict]:
         if r["index"].startswith("store-ann"):
             r["build_rss_mb"] = built["build_rss_mb"]
             r["nlist"] = built.get("nlist")
+    # a commit while serving, on a hard-linked copy of the store (its files are immutable: the copy costs no
+    # data, and the benchmark store stays as its marker says)
+    copy = WORK / f"retrieval-{data}-{n}-commit"
+    shutil.rmtree(copy, ignore_errors=True)
+    subprocess.run(["cp", "-al", str(root), str(copy)], check=True)
+    try:
+        w = run_worker("commit", str(copy), str(qfile))
+    finally:
+        shutil.rmtree(copy, ignore_errors=True)
+    slow = sorted(r["slowdown_ms"] for r in w["reps"])
+    rows.append({"data": data, "n": n, "index": "store-ann+commit", "kind": built["kind"], "filtered": False,
+                 "commit_records": COMMIT_RECORDS, "commit_reps": w["reps"],
+                 "slowdown_ms_median": slow[len(slow) // 2], "slowdown_ms_max": slow[-1],
+                 "commit_s_median": sorted(r["commit_s"] for r in w["reps"])[len(slow) // 2]})
+    print(f"  {rows[-1]}", flush=True)
     return rows
 
 
@@ -266,13 +316,24 @@ def goal_lines(rows: list[dict]) -> list[str]:
             out.append(f"- {data}, the same with the index files out of the page cache: "
                        f"{'met' if ok_u else 'NOT met'} ({', '.join(str(r['cold_ms']) for r in u)} ms; "
                        f"p50 {', '.join(str(r['p50_ms']) for r in u)} ms).")
+    for r in rows:
+        if r["index"] == "store-ann+commit" and r["n"] == 1_000_000:
+            ok = r["slowdown_ms_max"] <= GOAL_COMMIT_SLOWDOWN_MS
+            out.append(f"- {r['data']}, 1M: a commit of {COMMIT_RECORDS} records makes the next query <= "
+                       f"{GOAL_COMMIT_SLOWDOWN_MS:g} ms slower: {'met' if ok else 'NOT met'} "
+                       f"(max {r['slowdown_ms_max']} ms over {len(r['commit_reps'])} commits).")
     return out
 
 
 def main() -> int:
     if len(sys.argv) > 1 and sys.argv[1] == "--worker":
         kind, rest = sys.argv[2], sys.argv[3:]
-        res = worker_build(*rest) if kind == "build" else worker_query(rest[0], rest[1], rest[2], rest[3] == "1")
+        if kind == "build":
+            res = worker_build(*rest)
+        elif kind == "commit":
+            res = worker_commit(*rest)
+        else:
+            res = worker_query(rest[0], rest[1], rest[2], rest[3] == "1")
         print(json.dumps(res))
         return 0
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -294,13 +355,22 @@ def main() -> int:
           "| data | n | index | kind | filtered | recall@5 | p50 ms | p95 ms | cold ms | rss MB | anon MB "
           "| build s |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
+    commits = [r for r in rows if r["index"] == "store-ann+commit"]
+    for r in [r for r in rows if r["index"] != "store-ann+commit"]:
         kind = r["kind"] + (f" nprobe {r['nprobe']}/{r.get('nlist')}" if r.get("nprobe") else "")
         md.append(f"| {r['data']} | {r['n']} | {r['index']} | {kind} | {r['filtered']} | {r['recall_at_5']} | "
                   f"{r['p50_ms']} | {r['p95_ms']} | {r['cold_ms'] if r['cold_ms'] is not None else '-'} | "
                   f"{r['rss_mb'] if r['rss_mb'] is not None else '-'} | "
                   f"{r['anon_mb'] if r['anon_mb'] is not None else '-'} | "
                   f"{r['build_s'] if r['build_s'] is not None else '-'} |")
+    md += ["", f"A commit of {COMMIT_RECORDS} records while serving (a reader and a writer process on a "
+           "hard-linked copy of the store; the reader's last query before each commit against its first after):",
+           "", "| data | n | kind | commit s (median) | slowdown ms median | max | before / after ms per rep |",
+           "|---|---|---|---|---|---|---|"]
+    for r in commits:
+        reps = "; ".join(f"{x['before_ms']} / {x['after_ms']}" for x in r["commit_reps"])
+        md.append(f"| {r['data']} | {r['n']} | {r['kind']} | {r['commit_s_median']} | {r['slowdown_ms_median']} | "
+                  f"{r['slowdown_ms_max']} | {reps} |")
     md += ["", "Goals (store-ann):", *goal_lines(rows)]
     payload = {**provenance(args.seed, "store records: seed n + append index; queries: --seed"),
                "machine": machine(), "rows": rows}
