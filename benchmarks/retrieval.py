@@ -53,6 +53,7 @@ STORE_FORMAT = 3  # 3: Delta Lake tables (store format 2.x). Bump when the way a
 GOAL_P50_MS, GOAL_RECALL, GOAL_COLD_MS = 5.0, 0.95, 1000.0
 GOAL_COMMIT_SLOWDOWN_MS = 50.0  # a commit of 100 records makes the next query at most this much slower
 COMMIT_RECORDS, COMMIT_REPS = 100, 3
+ORIGIN: dict[tuple[str, int], str] = {}  # how each benchmark store was made (its build_s means that)
 
 
 # ---------------------------------------------------------------- data
@@ -84,6 +85,8 @@ def ensure_store(data: str, n: int) -> tuple[Path, float]:
         got = json.loads(marker.read_text())
         if {k: got.get(k) for k in want} == want:
             print(f"reusing {root} (built in {got['build_s']} s)", flush=True)
+            ORIGIN[(data, n)] = (f"format {got['migrated_from']} appends, migrated in place in {got['migrate_s']} s"
+                                 if got.get("migrated_from") else "Delta appends")
             return root, got["build_s"]
     shutil.rmtree(root, ignore_errors=True)
     marker.unlink(missing_ok=True)
@@ -102,6 +105,7 @@ def ensure_store(data: str, n: int) -> tuple[Path, float]:
         store.append(recs)
         print(f"  {data} n={n}: {i + m} records, {time.perf_counter() - t0:.0f} s", flush=True)
     build_s = round(time.perf_counter() - t0, 1)
+    ORIGIN[(data, n)] = "Delta appends"
     marker.write_text(json.dumps({**want, "build_s": build_s}) + "\n")
     return root, build_s
 
@@ -292,6 +296,8 @@ def bench_one(data: str, n: int, nq: int, seed: int) -> list[dict]:
                  "slowdown_ms_median": slow[len(slow) // 2], "slowdown_ms_max": slow[-1],
                  "commit_s_median": sorted(r["commit_s"] for r in w["reps"])[len(slow) // 2]})
     print(f"  {rows[-1]}", flush=True)
+    for r in rows:
+        r["store_origin"] = ORIGIN.get((data, n), "")
     return rows
 
 
