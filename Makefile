@@ -61,6 +61,7 @@ demo: $(STAMP)
 # each results file records its commit and seed. Hours on 2 cores.
 bench: $(STAMP)
 	$(BIN)/python benchmarks/retrieval.py
+	$(BIN)/python benchmarks/store.py
 	$(BIN)/python benchmarks/synth.py
 	$(BIN)/python benchmarks/encoders.py
 	$(BIN)/python benchmarks/correspondence.py

@@ -47,6 +47,7 @@ def test_query_json_and_mask(setup, tmp_path, capsys):
     assert main(["query", str(path), "--store", str(fs.root), "--mask", str(mpath), "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
     assert d["box"] == [float(v) for v in box] and d["seen"] is False and len(d["memories"]) == 5
+    assert d["memory_version"] == fs.store.version and isinstance(d["memory_version"], int)
 
 
 def test_query_bad_input(setup, tmp_path, capsys):
