@@ -283,9 +283,12 @@ def _seg_key(family: str, parts: list) -> str:
 class AnnIndex:
     """The segments covering a store's committed parts, kept in step by :meth:`sync`."""
 
-    def __init__(self, root: Path, dim: int, encoder_id: str, config, reader, persist: bool, rows_hint=None):
-        self.root = Path(root)
-        self.dir = self.root / layout.INDEX_DIR
+    def __init__(self, root: Path, dim: int, encoder_id: str, config, reader, persist: bool, rows_hint=None,
+                 index_dir: Path | None = None):
+        from abc_memory.store.location import store_location
+
+        self.root = store_location(root)  # parts are named relative to it (a folder or an s3:// prefix)
+        self.dir = Path(index_dir) if index_dir is not None else self.root / layout.INDEX_DIR  # always local
         self.dim = dim
         self.encoder_id = encoder_id
         self.config = config
@@ -536,7 +539,8 @@ class AnnIndex:
         """Rows sorted by (part, row), so each part and each category is a contiguous range."""
         order_of = {str(self.root / rel): i for i, (rel, _) in enumerate(keys)}
         enc = t.column("_file").combine_chunks().dictionary_encode()
-        lut = np.array([order_of[str(Path(f))] for f in enc.dictionary.to_pylist()], dtype=np.int32)
+        lut = np.array([order_of[f if f.startswith("s3://") else str(Path(f))] for f in enc.dictionary.to_pylist()],
+                       dtype=np.int32)
         pidx = lut[enc.indices.to_numpy(zero_copy_only=False)] if len(lut) else np.zeros(0, np.int32)
         rows = t.column("_row").to_numpy().astype(np.int64)
         order = np.lexsort((rows, pidx))

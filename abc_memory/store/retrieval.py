@@ -67,8 +67,6 @@ class VectorIndex:
             return False
         if cfg.ann_index not in ("auto", "ivf"):
             raise StoreError(f"StoreConfig.ann_index must be 'auto', 'ivf' or 'exact', not {cfg.ann_index!r}")
-        if is_remote(self.store.root):
-            return False  # the index's segments are memory-mapped local files: not next to an s3:// store (yet)
         return self._committed_rows() > cfg.ann_min_rows
 
     def _persists(self) -> bool:
@@ -76,8 +74,20 @@ class VectorIndex:
         if mode == "writers":
             return not self.store.readonly
         if mode == "always":
-            return os.access(self.store.root, os.W_OK)
+            return is_remote(self.store.root) or os.access(self.store.root, os.W_OK)
         return False
+
+    def _index_dir(self):
+        """Where the segments live: beside a local store; for an ``s3://`` store, in a local cache folder
+        named after its URI (``$ROBO_ABC_INDEX_CACHE``, default ``~/.cache/robo-abc/index/``), since the
+        segments are memory-mapped files."""
+        if not is_remote(self.store.root):
+            return None
+        import hashlib
+        from pathlib import Path
+
+        base = os.environ.get("ROBO_ABC_INDEX_CACHE") or str(Path.home() / ".cache" / "robo-abc" / "index")
+        return Path(base) / hashlib.sha256(str(self.store.root).encode()).hexdigest()[:16]
 
     def maintain(self, recheck: bool = False) -> None:
         """After a commit (writers): bring the persisted approximate index up to date, reading only the new
@@ -101,7 +111,8 @@ class VectorIndex:
                     if self.ann is None:
                         self.ann = AnnIndex(self.store.root, self.store.info.embedding_dim,
                                             self.store.info.encoder_id, self.store.config, self._read,
-                                            persist=self._persists(), rows_hint=self.store.committed_rows)
+                                            persist=self._persists(), rows_hint=self.store.committed_rows,
+                                            index_dir=self._index_dir())
                     self.ann.sync([(p, k[1]) for p, k in zip(parts, pkey)])
                     self._parts_key = pkey
                 elif pkey != self._parts_key:

@@ -99,3 +99,25 @@ def test_a_sigkilled_writer_on_s3_then_a_rerun_completes(s3_root):
     assert after.count() == 10 and after.rejects().num_rows == 1 and list(after.seen_sources()) == ["/v/3-0.mp4"]
     q = np.ones(DIM, np.float32)
     assert len(after.retrieve(q, k=20)[0]) == 10
+
+
+def test_the_approximate_index_of_an_s3_store_lives_in_a_local_cache(s3_root, tmp_path, monkeypatch):
+    """Segments are memory-mapped local files: for an s3:// store they go to $ROBO_ABC_INDEX_CACHE, and
+    answer as exact search does."""
+    monkeypatch.setenv("ROBO_ABC_INDEX_CACHE", str(tmp_path / "cache"))
+    cfg = dict(ann_min_rows=300, ann_filter_exact_rows=50, ann_index="ivf")
+    store = new_store(s3_root, **cfg)
+    recs = random_records(900, dim=DIM, categories=["cup", "knife", "mug"], seed=5)
+    for i in range(0, 900, 300):
+        store.append(recs[i:i + 300])
+    assert list((tmp_path / "cache").rglob("seg.json")), "the writer persisted segments locally"
+    q = np.stack([r["embedding"] for r in recs[:10]])
+    reader = MemoryStore.open(s3_root, config=StoreConfig(**cfg))
+    got = reader.retrieve(q, k=5)
+    assert reader._index_obj().ann is not None
+    exact = MemoryStore.open(s3_root, config=StoreConfig(ann_index="exact")).retrieve(q, k=5)
+    assert [row[0].id for row in got] == [r["id"] for r in recs[:10]]
+    # forced IVF on structure-free random vectors is approximate (chance would be 5/900): most of the top-5 agree
+    overlap = np.mean([len({h.id for h in a} & {h.id for h in b}) / 5 for a, b in zip(got, exact)])
+    assert overlap >= 0.75
+    assert reader.load_crop(got[0][0]).shape == (16, 16, 3)
