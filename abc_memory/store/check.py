@@ -9,6 +9,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 
 from abc_memory.store import layout
+from abc_memory.store.location import is_remote
 from abc_memory.store.schema import PROGRESS_SCHEMA, REJECT_SCHEMA, SOURCE_SCHEMA, memory_schema
 
 
@@ -30,17 +31,20 @@ def check_store(store) -> tuple[list[Path], list[BadFile]]:
     for path in store.all_part_files():
         rel = str(path.relative_to(store.root))
         try:
-            table = pq.read_table(path)
+            table = pq.read_table(str(path))
         except Exception as exc:  # noqa: BLE001 - the reason is reported, the file named
             bad.append(BadFile(rel, f"unreadable: {str(exc).splitlines()[0]}"))
             continue
         expected = _expected_schema(store, path)
         names = set(table.schema.names)
-        missing = [f.name for f in expected if f.name not in names and not f.nullable]
+        in_folder = "category=" in path.parent.name
+        # a Delta engine's own writer leaves the partition column to the path (and the log)
+        missing = [f.name for f in expected if f.name not in names and not f.nullable
+                   and not (in_folder and f.name == "category")]
         if missing:
             bad.append(BadFile(rel, f"missing columns {missing}"))
             continue
-        if "category=" in path.parent.name:
+        if in_folder and "category" in names:
             cat = path.parent.name.split("=", 1)[1]
             cats = set(table.column("category").to_pylist())
             if cats - {cat}:
@@ -59,8 +63,11 @@ def quarantine(store, bad: list[BadFile]) -> list[str]:
             if not src.exists():
                 continue
             dst = store.root / layout.QUARANTINE_DIR / b.path
-            dst.parent.mkdir(parents=True, exist_ok=True)
-            os.replace(src, dst)
+            if is_remote(src):
+                src.fs.move(src.fs_path, dst.fs_path)  # object storage: copy, then delete
+            else:
+                dst.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(src, dst)
             moved.append(str(dst.relative_to(store.root)))
         store.after_quarantine()
     return moved

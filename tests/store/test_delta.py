@@ -241,3 +241,30 @@ def test_a_killed_migration_leaves_the_old_store(tmp_path):
     store = MemoryStore.open(root)
     assert store.table_format == "journal" and store.count() == 10
     assert migrate_to_delta(root)["migrated"] and MemoryStore.open(root).count() == 10
+
+
+def test_files_another_delta_engine_wrote_read_the_same(tmp_path):
+    """delta-rs's own OPTIMIZE writes files without the partition column (and with other string types):
+    the store reads the category from the log and the path, and answers as before."""
+    from deltalake import DeltaTable
+
+    from abc_memory.store.check import check_store
+
+    store = new_store(tmp_path / "s")
+    recs = random_records(24, dim=DIM, categories=["cup", "knife"], seed=8)
+    for i in range(0, 24, 6):
+        store.append(recs[i:i + 6])
+    q = np.stack([r["embedding"] for r in recs[:4]])
+    want = [[h.id for h in row] for row in store.retrieve(q, k=4, category="cup")]
+    want_sql = store.sql("SELECT category, count(*) AS n FROM memory GROUP BY 1 ORDER BY 1").to_pylist()
+    DeltaTable(str(tmp_path / "s" / "memory")).optimize.compact()
+    other = MemoryStore.open(tmp_path / "s")
+    import pyarrow.parquet as pq
+
+    assert all("category" not in pq.read_schema(p).names for p in other.part_files("memory"))
+    assert other.count() == 24 and other.categories() == ["cup", "knife"]
+    assert other.sql("SELECT category, count(*) AS n FROM memory GROUP BY 1 ORDER BY 1").to_pylist() == want_sql
+    assert [[h.id for h in row] for row in other.retrieve(q, k=4, category="cup")] == want
+    assert {h.category for h in other.retrieve(q[0], k=10)[0]} <= {"cup", "knife"}
+    assert check_store(other)[1] == []
+    assert MemoryStore.open(tmp_path / "s", readonly=False).append(recs).added == 0

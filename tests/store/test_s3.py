@@ -121,3 +121,19 @@ def test_the_approximate_index_of_an_s3_store_lives_in_a_local_cache(s3_root, tm
     overlap = np.mean([len({h.id for h in a} & {h.id for h in b}) / 5 for a, b in zip(got, exact)])
     assert overlap >= 0.75
     assert reader.load_crop(got[0][0]).shape == (16, 16, 3)
+
+
+def test_a_corrupt_object_is_named_and_quarantined_on_s3(s3_root):
+    from abc_memory.store.check import check_store, quarantine
+
+    store = new_store(s3_root)
+    store.append(random_records(6, dim=DIM, categories=["cup"], seed=1))
+    store.append(random_records(6, dim=DIM, categories=["knife"], seed=2))
+    bad = store.part_files("memory", "knife")[0]
+    bad.write_bytes(bad.read_bytes()[:100])  # truncated in place
+    good, bads = check_store(MemoryStore.open(s3_root))
+    assert [b.path for b in bads] == [str(bad.relative_to(store.root))] and len(good) == 1
+    moved = quarantine(MemoryStore.open(s3_root, readonly=False), bads)
+    assert moved and (store.root / moved[0]).exists() and not bad.exists()
+    after = MemoryStore.open(s3_root)
+    assert after.count() == 6 and after.categories() == ["cup"]
