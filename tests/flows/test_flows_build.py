@@ -67,8 +67,9 @@ def _file_digests(folder: Path) -> dict[str, str]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def _whole_videos_only(store_root: Path) -> tuple[int, int]:
-    """Every stored record belongs to a committed source, and each source holds all of its records."""
+def _whole_videos_only(store_root: Path, in_flight: int = 0) -> tuple[int, int]:
+    """Each committed source holds all of its records, and records of no committed source belong to at most
+    ``in_flight`` videos (a writer killed between the memory commit and the sources row it writes last)."""
     from abc_memory.store import MemoryStore
 
     store = MemoryStore.open(store_root)
@@ -77,7 +78,8 @@ def _whole_videos_only(store_root: Path) -> tuple[int, int]:
            for r in store.sql("SELECT source_hash, category, count(*) AS n FROM memory GROUP BY 1, 2").to_pylist()}
     for r in src:
         assert per.get((r["source_hash"], r["category"]), 0) == r["n"], r
-    assert set(per) <= {(r["source_hash"], r["category"]) for r in src}
+    unfinished = {h for h, _ in set(per) - {(r["source_hash"], r["category"]) for r in src}}
+    assert len(unfinished) <= in_flight, unfinished
     return len(src), store.count()
 
 
@@ -179,11 +181,11 @@ def test_killed_run_keeps_whole_videos_and_next_run_completes(inbox, prefect_api
     cmd = [sys.executable, "-m", "robo_abc", "flows", "run", "--inbox", str(inbox), "--store", str(store),
            "--workers", "1", "--detector", "builtin"]
     proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    sources = store / "tables" / "sources"
+    first_sources_commit = store / "tables" / "sources" / "_delta_log" / f"{1:020d}.json"
     try:
         deadline = time.time() + 120
         while time.time() < deadline and proc.poll() is None:
-            if sources.is_dir() and any(p.name.startswith("part-") for p in sources.iterdir()):
+            if first_sources_commit.exists():
                 break  # the first video is committed: kill the run midway
             time.sleep(0.01)
         assert proc.poll() is None, "the run ended before it could be killed midway"
@@ -193,7 +195,7 @@ def test_killed_run_keeps_whole_videos_and_next_run_completes(inbox, prefect_api
             proc.kill()
         proc.wait(30)
     n_videos = sum(len(list((inbox / c).iterdir())) for c in CATEGORIES)
-    done, _ = _whole_videos_only(store)
+    done, _ = _whole_videos_only(store, in_flight=1)  # one worker: at most the video it was committing
     assert 1 <= done < n_videos
     from abc_memory.store import MemoryStore
 
