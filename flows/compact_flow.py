@@ -22,6 +22,11 @@ def compact_category(store_root: str, category: str) -> dict:
     return MemoryStore.open(store_root, readonly=False).compact(category)
 
 
+@task(name="compact-table", retries=2, retry_delay_seconds=1)
+def compact_side_table(store_root: str, table: str) -> dict:
+    return MemoryStore.open(store_root, readonly=False).compact_table(table)
+
+
 def small_files(store: MemoryStore) -> dict[str, int]:
     """Per category, how many of its files are below ``StoreConfig.compact_below_bytes``."""
     limit = store.config.compact_below_bytes
@@ -43,12 +48,20 @@ def compact_memory_flow(store: str, min_files: int = DEFAULT_MIN_FILES, vacuum: 
     before = small_files(opened)
     due = sorted(c for c, n in before.items() if n >= max(2, int(min_files)))
     merged = {c: compact_category(str(opened.root), c) for c in due}
+    sides = {}
+    if opened.table_format == "delta":  # sources, rejects, progress: a file per video too
+        limit = opened.config.compact_below_bytes
+        for name in ("sources", "rejects", "progress"):
+            n = sum(1 for p in opened.part_files(name) if opened.part_size(p) < limit)
+            if n >= max(2, int(min_files)):
+                sides[name] = compact_side_table(str(opened.root), name)
     deleted = {}
     if vacuum and opened.table_format == "delta":
         deleted = {t: len(files) for t, files in opened.vacuum(retention_hours).items()}
     opened.refresh()
     out = {"store": str(opened.root), "small_files_before": before, "compacted": {
         c: {"merged": r["merged"], "written": len(r["written"])} for c, r in merged.items()},
+        "tables_compacted": {t: r["merged"] for t, r in sides.items()},
         "vacuumed": deleted, "version": opened.version, "records": opened.count()}
     logger.info("compacted %d of %d categories; vacuum deleted %s; now version %s", len(merged), len(before),
                 deleted or "nothing", opened.version)

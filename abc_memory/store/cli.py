@@ -65,9 +65,11 @@ def register(sub) -> None:
     p.add_argument("--quarantine", action="store_true", help="move bad files to <store>/quarantine/")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("compact", help="merge one category's small part files (atomic)")
+    p = sub.add_parser("compact", help="merge one category's (or side table's) small part files (atomic)")
     add_store_arg(p)
-    p.add_argument("--category", required=True)
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--category")
+    which.add_argument("--table", choices=["sources", "rejects", "progress"], help="a side table (format 2.x)")
     p.set_defaults(func=cmd_compact)
 
 
@@ -172,7 +174,15 @@ def cmd_check(args) -> int:
 
 
 def cmd_compact(args) -> int:
+    from abc_memory.errors import StoreError
+
     store = _open(args, readonly=False)
+    if args.table:
+        if store.table_format != "delta":
+            raise StoreError(f"--table is for format 2.x stores; {args.store} is {store.info.format_version}")
+        r = store.compact_table(args.table)
+        print(f"{r['table']}: merged {r['merged']} part files into {len(r['written'])}")
+        return 0
     r = store.compact(args.category)
     print(f"{r['category']}: merged {r['merged']} part files into {len(r['written'])}")
     return 0

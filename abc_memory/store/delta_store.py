@@ -501,9 +501,12 @@ class DeltaMemoryStore(MemoryStore):
 
     def _commit_side(self, name: str, table: pa.Table, metadata: dict) -> int:
         """Append side rows not already there (by content, created_at aside): what a rerun completes."""
+        import pyarrow.compute as pc
+
         existing = self._side_existing(name)
-        uris = set(table.column("source_uri").to_pylist())
-        old = [r for r in existing.to_pylist() if r.get("source_uri") in uris]
+        uris = sorted(set(table.column("source_uri").to_pylist()))
+        old = existing.filter(pc.is_in(existing.column("source_uri"), value_set=pa.array(uris, pa.string())))
+        old = old.to_pylist()
         have = Counter(self._row_key(r) for r in old)
         keep = []
         for i, r in enumerate(table.to_pylist()):
@@ -602,6 +605,47 @@ class DeltaMemoryStore(MemoryStore):
         self._maintain_index()
         return {"category": category, "merged": len(small),
                 "written": [str(p.relative_to(self.root)) for p in written], "records": table.num_rows}
+
+    def compact_table(self, name: str) -> dict:
+        """Merge a side table's small files (one per commit: one per video) in one Delta commit, as
+        :meth:`compact` does for a category."""
+        _, tx = _deltalake()
+        if name not in SIDE_TABLES:
+            raise StoreError(f"no side table {name!r}: one of {', '.join(SIDE_TABLES)} (categories: compact())")
+        schema = _SIDE_SCHEMAS[name]
+        with self._locked():
+            for attempt in range(self.config.commit_retries):
+                self._synced = False
+                self._update()
+                t = self._tables[name]
+                base = table_path(self.root, name)
+                small = [rel for rel, _, _ in self._actions(name)
+                         if self.part_size(base / rel) < self.config.compact_below_bytes]
+                if len(small) < 2:
+                    return {"table": name, "merged": 0, "written": []}
+                parts = [pq.read_table(str(base / rel)) for rel in small]
+                table = pa.concat_tables(parts, promote_options="permissive")
+                for f in schema:  # rows of an older minor format lack a nullable column: it is null
+                    if f.name not in table.column_names:
+                        table = table.append_column(f, pa.nulls(table.num_rows, f.type))
+                table = table.select(schema.names).cast(schema)
+                act, path = self._write_file(table, base, self._part_name(), None, data_change=False)
+                now = int(time.time() * 1000)
+                actions = [act, *[tx.RemoveAction(rel, False, now, self.part_size(base / rel)) for rel in small]]
+                app = "robo-abc/table/" + name
+                try:
+                    self._commit_actions(name, actions, txns=[tx.Transaction(
+                        app, int(t.transaction_version(app) or 0) + 1)],
+                        metadata={"robo_abc.operation": "compact", "robo_abc.files_merged": len(small)})
+                except Exception as exc:  # noqa: BLE001 - another compaction of this table won
+                    path.unlink(missing_ok=True)
+                    if _is_conflict(exc) and attempt < self.config.commit_retries - 1:
+                        continue
+                    raise StoreError(f"compaction of table {name} in {self.root} failed: {exc}") from exc
+                break
+            self._update()
+        return {"table": name, "merged": len(small), "written": [str(path.relative_to(self.root))],
+                "rows": table.num_rows}
 
     def vacuum(self, retention_hours: float | None = None, dry_run: bool = False) -> dict[str, list[str]]:
         """Delete files no version within the retention references (compacted-away parts, files of killed

@@ -28,7 +28,11 @@ WRITER = textwrap.dedent(
 def _small_store(root, commits=10):
     store = MemoryStore.create(root, encoder_id="test-encoder", embedding_dim=DIM, config=StoreConfig())
     for s in range(commits):
-        store.append(random_records(6, dim=DIM, categories=["cup", "knife"], seed=s))
+        recs = random_records(6, dim=DIM, categories=["cup", "knife"], seed=s)
+        store.append(recs, rejects=[{"source_uri": recs[0]["source_uri"], "stage": "decode", "reason": "x"}],
+                     sources=[{"source_uri": recs[0]["source_uri"], "source_hash": f"h{s}", "category": "cup",
+                               "records": 6, "events": 7, "rejected": 1, "config_hash": "c",
+                               "pipeline_version": "p"}])
     return store
 
 
@@ -45,10 +49,12 @@ def test_compaction_flow_while_a_writer_appends(prefect_api, tmp_path):
     out = compact_memory_flow(str(tmp_path / "s"), min_files=8, vacuum=False)
     assert writer.wait(timeout=180) == 0, writer.stderr.read().decode()[-1500:]
     assert set(out["compacted"]) == {"cup", "knife"}
+    assert out["tables_compacted"] == {"sources": 10, "rejects": 10}
     after = MemoryStore.open(tmp_path / "s")
     assert after.count() == n0 + 60, "nothing the writer added was lost to the merge"
     assert after.sql("SELECT count(*) - count(DISTINCT id) AS d FROM memory").column("d")[0].as_py() == 0
-    assert len(after.part_files("memory", "knife")) == 1
+    assert len(after.part_files("memory", "knife")) == 1 and len(after.part_files("sources")) == 1
+    assert len(after.seen_sources()) == 10 and after.rejects().num_rows == 10
     # the old version is still whole: its files stay until vacuum
     assert [[h.id for h in row] for row in reader.retrieve(q, k=5)] == want
     ops = [h["operation"] for h in after.history()]
