@@ -40,7 +40,7 @@ def register(subparsers) -> None:
     b.add_argument("--batch-events", type=int, default=64, metavar="N",
                    help="commit a long source every N contact events; an interrupted build resumes after the "
                    "last committed batch (default 64)")
-    b.add_argument("--store", required=True, metavar="DIR", help="memory store root (created if missing)")
+    b.add_argument("--store", required=True, metavar="DIR", help="memory store: a folder or s3://bucket/prefix (created if missing)")
     b.add_argument("--detector", choices=DETECTORS, default="builtin",
                    help="hand-object detections: built-in detector, EPIC HOA pickle, or JSON Lines (default builtin)")
     b.add_argument("--detections", metavar="PATH",

@@ -14,7 +14,7 @@ from abc_memory.detections.ids import DETECTORS
 
 
 def _common(p: argparse.ArgumentParser, *, json_flag: bool = True, annotations: bool = True) -> None:
-    p.add_argument("--store", required=True, metavar="DIR", help="memory store root (created if missing)")
+    p.add_argument("--store", required=True, metavar="DIR", help="memory store: a folder or s3://bucket/prefix (created if missing)")
     p.add_argument("--runner", choices=("threads", "processes", "dask"), default="threads",
                    help="Prefect task runner (default: threads)")
     p.add_argument("--dask-address", metavar="ADDR",

@@ -183,7 +183,7 @@ def register(subparsers) -> None:
         "whose correspondence is best.",
     )
     p.add_argument("image", help="RGB image file")
-    p.add_argument("--store", required=True, metavar="DIR", help="memory store folder")
+    p.add_argument("--store", required=True, metavar="DIR", help="memory store: a folder or s3://bucket/prefix")
     add_as_of_arg(p)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--box", type=parse_box, metavar="x1,y1,x2,y2", help="object box in pixels")

@@ -7,7 +7,7 @@ import argparse
 DEFAULT_STORE = "warehouse"
 
 
-def add_store_arg(p: argparse.ArgumentParser, help: str = "memory store folder (default: warehouse/)") -> None:
+def add_store_arg(p: argparse.ArgumentParser, help: str = "memory store: a folder or s3://bucket/prefix (default: warehouse/)") -> None:
     p.add_argument("--store", default=DEFAULT_STORE, metavar="DIR", help=help)
 
 

@@ -17,7 +17,7 @@ def register(subparsers) -> None:
         "503 with Retry-After. Beyond loopback a bearer token is required (--token-file or env "
         "ROBO_ABC_API_TOKEN).",
     )
-    p.add_argument("--store", required=True, help="memory store folder")
+    p.add_argument("--store", required=True, help="memory store: a folder or s3://bucket/prefix")
     add_as_of_arg(p)
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, loopback only)")
     p.add_argument("--port", type=int, default=8000)

@@ -359,7 +359,7 @@ def register(subparsers) -> None:
     add_config_args(w, ["dift"])
     w.set_defaults(func=cmd_warm)
     i = sub.add_parser("info", help="list the cache's keys, records and size")
-    i.add_argument("--store", required=True, metavar="DIR", help="memory store folder")
+    i.add_argument("--store", required=True, metavar="DIR", help="memory store: a folder or s3://bucket/prefix")
     i.add_argument("--dift-cache", metavar="DIR", help="cache folder (relative: inside the store)")
     i.add_argument("--json", action="store_true", help="print as JSON")
     add_config_args(i, ["dift"])

@@ -75,7 +75,7 @@ def register(subparsers) -> None:
         "point against DATA/GT/... (Robo-ABC Sec. 4.1.2). Writes report.md, metrics.json and figures.",
     )
     a.add_argument("--data", required=True, metavar="DIR", help="AGD20K-layout folder (egocentric/, GT/)")
-    a.add_argument("--store", required=True, metavar="DIR", help="memory store folder")
+    a.add_argument("--store", required=True, metavar="DIR", help="memory store: a folder or s3://bucket/prefix")
     add_as_of_arg(a)
     a.add_argument("--out", required=True, metavar="REPORT_DIR", help="folder for report.md, metrics.json, plots")
     a.add_argument("--top-k", type=parse_ks, default=None, metavar="1,3,5",

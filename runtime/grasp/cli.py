@@ -12,7 +12,7 @@ def register(subparsers) -> None:
         description="Affordance query -> 3-D contact point -> grasp candidates -> nearest feasible grasp -> "
         "Franka Panda in PyBullet (DIRECT). Prints the point, the grasp, lift success, affordance hit, timings.",
     )
-    p.add_argument("--store", help="memory store folder (not needed with --point ground-truth)")
+    p.add_argument("--store", help="memory store: a folder or s3://bucket/prefix (not needed with --point ground-truth)")
     p.add_argument("--scene", required=True, help="synthetic scene folder (robo-abc synth scenes)")
     p.add_argument("--video", help="record the scene camera as MP4 (mp4v) to this file")
     p.add_argument("--frame", help="write the final camera frame as PNG to this file")
