@@ -22,8 +22,8 @@ Writes ``benchmarks/results/extraction.json`` and ``.md``; clips go to
 ``benchmarks/work/extraction/`` (git-ignored; one folder per seed, size and generator source, so
 clips of an older generator are never reused). Run:
 ``python benchmarks/extraction.py [--per-category 3] [--seed 0] [--sheets]``.
-``--compare-builtin`` also builds with the built-in detector and skin step of before the skin-like
-round (``PREVIOUS_BUILTIN``), as ``builtin@previous``, in the same run.
+``--compare-builtin`` also builds with the built-in detector's defaults of the round before
+(``PREVIOUS_BUILTIN``), as ``builtin@previous``, in the same run.
 """
 
 from __future__ import annotations
@@ -50,14 +50,14 @@ GT_SUSPECT: list[str] = []
 # The defaults before the 2026-12 tuning (``--compare-previous`` builds the precomputed detectors with
 # these too, in the same run, as ``<detector>@previous``).
 PREVIOUS_DEFAULTS = {"postprocess": {"part_coverage": 0.0}}
-# The built-in detector's and the skin step's defaults before the skin-like round (``--compare-builtin``
-# builds the built-in detector with these too, as ``builtin@previous``): {"detector": BuiltinDetectorConfig
-# fields, "build": BuildConfig parts}. Filled in with every default that round changed.
+# The built-in detector's and the skin step's defaults of the round before (``--compare-builtin`` builds the
+# built-in detector with these too, as ``builtin@previous``): {"detector": BuiltinDetectorConfig fields,
+# "build": BuildConfig parts}. Filled in with every default this round changed. (The skin-like round before
+# it, measured against its own predecessor: builtin 0.579 against 0.200 on seed 1, commit b1d460d.)
 PREVIOUS_BUILTIN: dict = {
-    "detector": {"moving_skin": False, "register_skin_max_frac": 1.0, "second_hand_min_ratio": 0.0,
-                 "reach_order": "strongest", "rest_mask_close_px": 0, "enter_depth_px": 0,
-                 "rest_noise_factor": 0.0, "single_grasp": False},
-    "build": {"skin": {"occlusion_gate": False}},
+    # the round before: "the arm enters the view" measured against the frame border only (so the per-clip
+    # hand colour model never fitted), entry band 8 px
+    "detector": {"arm_entry_from_cover": False, "arm_entry_px": 8},
 }
 # The skin step's defaults before the skin-like round, for the precomputed detectors (``--compare-gate``, on by
 # default: the rows ``<detector>@gate-off``, same run): the occlusion gate is a changed default.

@@ -103,12 +103,14 @@ class ClipAnalysis:
         tol = np.ones((max(1, cfg.foreground_tolerance_px),) * 2, np.uint8)
         out = list(skins)
         fgs: list = [None] * n
+        covs: list = [None] * n  # per frame: where the background is known
         for k in ok:
             Hi = np.linalg.inv(homs[k])
             bgk = warp(bg, Hi)
             cov = warp(covered.astype(np.uint8), Hi, cv2.INTER_NEAREST)
             # the background's rim blends with the warp's black border: not known there
             cov = cv2.erode(cov, disk(2 * kb + 1)) > 0
+            covs[k] = cov
             img = blurred[k]
             stat = cov & ~skins[k]
             if stat.sum() < cfg.gain_min_plain_share * cov.sum():  # mostly skin colour: the median copes
@@ -129,13 +131,14 @@ class ClipAnalysis:
             fgs[k] = cv2.dilate(fgs[k].astype(np.uint8), grow).astype(bool)
             out[k] = skins[k] & fgs[k]
         if cfg.hand_colour_model:
-            out = self._hand_colours(smalls, out, fgs, tight)
+            out = self._hand_colours(smalls, out, fgs, tight, covs)
         return out
 
-    def _hand_colours(self, smalls, moving, fgs, tight) -> list[np.ndarray]:
+    def _hand_colours(self, smalls, moving, fgs, tight, covs=None) -> list[np.ndarray]:
         """The hand as the moving pixels of the hand's own colour (see ``hand_colour_model``); ``moving``:
         moving skin-rule pixels per frame, ``fgs``: foreground per frame (None: no background), ``tight``:
-        the foreground before it was grown."""
+        the foreground before it was grown, ``covs``: per frame, where the background is known (None: the
+        whole frame)."""
         import cv2
 
         cfg = self.config
@@ -145,6 +148,15 @@ class ClipAnalysis:
         edge = np.zeros((h, w), bool)
         edge[:b, :] = edge[-b:, :] = True
         edge[:, :b] = edge[:, -b:] = True
+        near_b = disk(2 * b + 1)
+
+        def edge_of(k):
+            # the arm enters through the frame border; the foreground stops short of it where the
+            # warped background's rim is unknown, so with ``arm_entry_from_cover`` the border is that
+            # of the covered region
+            if not cfg.arm_entry_from_cover or covs is None or covs[k] is None:
+                return edge
+            return edge | cv2.dilate((~covs[k]).astype(np.uint8), near_b).astype(bool)
 
         kb = max(1, int(cfg.hand_colour_blur_px)) | 1
 
@@ -162,14 +174,15 @@ class ClipAnalysis:
             n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
             # the arm: the largest foreground region that enters the view through its border
             best, best_area = None, cfg.min_hand_area_frac * h * w
+            edge_k = edge_of(k)
             for j in range(1, n_cc):
                 if stats[j, cv2.CC_STAT_AREA] >= best_area:
                     blob = labels == j
-                    if (blob & edge).sum() >= 3:
+                    if (blob & edge_k).sum() >= 3:
                         best, best_area = blob, stats[j, cv2.CC_STAT_AREA]
             if best is None:
                 continue
-            entry = best & edge
+            entry = best & edge_k
             d = cv2.distanceTransform((~entry).astype(np.uint8), cv2.DIST_L2, 3)
             tip = best & (d >= cfg.hand_distal_frac * float(d[best].max()))
             rg, s = chroma(k)

@@ -117,8 +117,13 @@ class BuiltinDetectorConfig:
     hand_open_px: int = 5
     #: chromaticity is taken of the frame blurred by a Gaussian this many px across
     hand_colour_blur_px: int = 3
-    #: a moving region within this many px of the frame border enters the view there (an arm)
-    arm_entry_px: int = 8
+    #: a moving region within this many px of the frame border enters the view there (an arm); 4 (was 8
+    #: with the frame border alone) was best on the tuning seed once measured from the covered region
+    arm_entry_px: int = 4
+    #: ... of the border of the region where the clip's background is known (the foreground is eroded
+    #: at the rim of the warped background's coverage and never reaches the frame border itself, so
+    #: without this the colour model never fitted); False: of the frame border only
+    arm_entry_from_cover: bool = True
     ransac_px: float = 3.0
     min_inliers: int = 25
     #: background = median of the registered frames in [0, background_until * n)
