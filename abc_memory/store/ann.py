@@ -289,6 +289,7 @@ class AnnIndex:
 
         self.root = store_location(root)  # parts are named relative to it (a folder or an s3:// prefix)
         self.dir = Path(index_dir) if index_dir is not None else self.root / layout.INDEX_DIR  # always local
+        self._root_str = str(self.root).rstrip("/")
         self.dim = dim
         self.encoder_id = encoder_id
         self.config = config
@@ -306,6 +307,21 @@ class AnnIndex:
         self.segments_loaded = 0
         self.trains = 0
         self.merges = 0
+
+    def _doc_keys(self, doc: dict) -> frozenset:
+        """The (part, size) keys a persisted segment covers, as a set made once per seg.json read."""
+        got = doc.get("_keys")
+        if got is None:
+            got = doc["_keys"] = frozenset((p[0], p[1]) for p in doc["parts"])
+        return got
+
+    def _rel(self, path) -> str:
+        """A part's name relative to the store root (string slicing: pathlib's relative_to costs ~10 us a
+        call, which a million-record store's thousands of parts pay on every commit they sync)."""
+        s, root = str(path), self._root_str
+        if s.startswith(root) and s[len(root):len(root) + 1] == "/":
+            return s[len(root) + 1:]
+        return str(path.relative_to(self.root))
 
     # ------------------------------------------------------------------ persisted state
     def _families_on_disk(self) -> list[Family]:
@@ -379,20 +395,20 @@ class AnnIndex:
     # ------------------------------------------------------------------ keeping in step
     def sync(self, parts: list[tuple[Path, int]]) -> None:
         """Cover exactly ``parts`` ([(path, size)], sorted): keep valid segments, read only what none covers."""
-        current = {(str(p.relative_to(self.root)), int(s)) for p, s in parts}
+        keyed = [(self._rel(p), int(s)) for p, s in parts]
+        current = set(keyed)
         ctx = self._writer_lock() if self.persist else contextlib.nullcontext()
         with ctx:
-            self._sync(parts, current)
+            self._sync(parts, current, keyed)
         self._filters.clear()
 
-    def _sync(self, parts, current: set) -> None:
+    def _sync(self, parts, current: set, keyed: list | None = None) -> None:
         total = self._rows_hint(parts)
         fams = self._families_on_disk()
         cands: dict[str, list] = {}  # family key -> [(segment name or in-memory Segment, doc-or-None)]
         for fam in fams:
             docs = self._segment_docs(fam)
-            cands[fam.key] = [(n, d) for n, d in docs.items()
-                              if {(p[0], p[1]) for p in d["parts"]} <= current]
+            cands[fam.key] = [(n, d) for n, d in docs.items() if self._doc_keys(d) <= current]
         if self.family is not None:
             mem = [(s, None) for s in self.segments if s.part_keys <= current]
             cands.setdefault(self.family.key, [])
@@ -418,7 +434,7 @@ class AnnIndex:
         loaded = {s.key: s for s in self.segments if s.family == fam.key}
         for item, doc in sorted(cands.get(fam.key, []),
                                 key=lambda c: -(c[1]["rows"] if c[1] is not None else c[0].rows)):
-            keys = item.part_keys if doc is None else {(p[0], p[1]) for p in doc["parts"]}
+            keys = item.part_keys if doc is None else self._doc_keys(doc)
             if keys & taken:
                 continue
             seg = item if doc is None else (loaded.get(item) or self._open_segment(fam, item, doc))
@@ -432,10 +448,11 @@ class AnnIndex:
         elif self.persist:
             chosen = [s if s.path is not None and s.path.exists() else self._persisted(fam, s) for s in chosen]
         self.family = fam
-        missing = [(p, s) for p, s in parts if (str(p.relative_to(self.root)), int(s)) not in taken]
+        keyed = keyed if keyed is not None else [(self._rel(p), int(s)) for p, s in parts]
+        missing = [(p, s) for (p, s), k in zip(parts, keyed) if k not in taken]
         if missing:
             mat, t = self._read([p for p, _ in missing])
-            seg = self._build_segment(fam, [(str(p.relative_to(self.root)), int(s)) for p, s in missing], mat, t)
+            seg = self._build_segment(fam, [(self._rel(p), int(s)) for p, s in missing], mat, t)
             chosen.append(self._persisted(fam, seg))
         self.segments = chosen
         self._maybe_merge()
@@ -469,7 +486,7 @@ class AnnIndex:
     def _rebuild(self, parts) -> None:
         """Train a family on all committed rows and index them as one segment (first build, or retrain)."""
         paths = [p for p, _ in parts]
-        keys = [(str(p.relative_to(self.root)), int(s)) for p, s in parts]
+        keys = [(self._rel(p), int(s)) for p, s in parts]
         mat, t = self._read(paths)
         fam = self._train(mat)
         seg = self._build_segment(fam, keys, mat, t)

@@ -119,7 +119,8 @@ class DeltaMemoryStore(MemoryStore):
         self._files: dict[tuple[str, int], list[tuple[str, str | None, int]]] = {}
         self._ids: dict[str, frozenset] = {}
         self._side_rows: dict[str, pa.Table] = {}
-        self._sizes: dict[str, int] = {}  # data file -> bytes, from the log (no stat call, no HEAD request)
+        self._sizes: dict[str, int] = {}
+        self._paths: dict[tuple[str, str], Path] = {}  # data file -> bytes, from the log (no stat call, no HEAD request)
         self._synced = False  # False: read the logs on the next look
         self._open_tables()
 
@@ -223,11 +224,15 @@ class DeltaMemoryStore(MemoryStore):
         if self.as_of is not None:
             return False
         before = self.version
-        if self._synced and not any(
-                (table_path(self.root, name) / "_delta_log" / f"{int(t.version()) + 1:020d}.json").exists()
-                for name, t in self._tables.items()):
-            return False  # no table has a next version: four stat calls, no log read
-        for t in self._tables.values():
+        if self._synced:
+            moved_tables = [t for name, t in self._tables.items()
+                            if (table_path(self.root, name) / "_delta_log" / f"{int(t.version()) + 1:020d}.json")
+                            .exists()]
+            if not moved_tables:
+                return False  # no table has a next version: four stat calls, no log read
+        else:
+            moved_tables = list(self._tables.values())
+        for t in moved_tables:
             t.update_incremental()
         self._synced = True
         moved = self.version != before
@@ -247,9 +252,9 @@ class DeltaMemoryStore(MemoryStore):
                     else [None] * len(paths))
             counts = (acts.column("num_records").to_pylist() if "num_records" in acts.column_names
                       else [None] * len(paths))
-            base = table_path(self.root, table)
+            base = str(table_path(self.root, table)).rstrip("/")
             for p, size in zip(paths, acts.column("size_bytes").to_pylist()):
-                self._sizes[str(base / p)] = int(size)
+                self._sizes[base + "/" + p] = int(size)
             got = []
             for p, c, n in zip(paths, cats, counts):
                 if n is None:
@@ -298,11 +303,18 @@ class DeltaMemoryStore(MemoryStore):
     # ------------------------------------------------------------------ files
     def part_files(self, kind: str = "memory", category: str | None = None) -> list[Path]:
         self._update()
-        base = table_path(self.root, kind)
         acts = self._actions(kind)
         if kind == "memory" and category is not None:
             acts = [a for a in acts if a[1] == category]
-        return [base / p for p, _, _ in acts]
+        return [self._path(kind, p) for p, _, _ in acts]
+
+    def _path(self, table: str, rel: str):
+        """The Path of a table's file, made once (files keep their names; pathlib's join is slow)."""
+        got = self._paths.get((table, rel))
+        if got is None:
+            got = table_path(self.root, table) / rel
+            self._paths[(table, rel)] = got
+        return got
 
     @property
     def table_format(self) -> str:
