@@ -58,6 +58,7 @@ PREVIOUS_BUILTIN: dict = {
     # the round before: "the arm enters the view" measured against the frame border only (so the per-clip
     # hand colour model never fitted), entry band 8 px
     "detector": {"arm_entry_from_cover": False, "arm_entry_px": 8},
+    "build": {},
 }
 # The skin step's defaults before the skin-like round, for the precomputed detectors (``--compare-gate``, on by
 # default: the rows ``<detector>@gate-off``, same run): the occlusion gate is a changed default.
