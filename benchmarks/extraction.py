@@ -396,9 +396,9 @@ def render_md(r: dict) -> str:
               "cardboard table, a held part of wood, beige plastic or bread colour, a sleeve or a distractor "
               "near the clip's own skin tone; the other clips hold nothing skin-like by the generator's own "
               "model. Figures of this file are not comparable with those made on the generator before.",
-              "- `builtin@previous`: the same clips built with the built-in detector and skin step of before the "
-              "skin-like round (`PREVIOUS_BUILTIN`: no moving-skin / hand-colour model, the old reach and rest "
-              "rules, no occlusion gate in the skin step), in the same run.",
+              "- `builtin@previous`: the same clips built with the built-in detector's defaults of the round "
+              f"before (`PREVIOUS_BUILTIN`: {json.dumps(PREVIOUS_BUILTIN)}; that round: the arm's entry measured "
+              "against the frame border only, so the per-clip hand colour model never fitted), in the same run.",
               "- `<detector>@gate-off` rows: jsonl / hoa built without the skin step's occlusion gate "
               "(`PREVIOUS_SKIN`, `skin.occlusion_gate=false`: skin colour alone, the rule before this round), "
               "same run.",
