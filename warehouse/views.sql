@@ -1,10 +1,13 @@
 -- DuckDB views over a Robo-ABC memory store.
 --
--- The store fills in each {..._source} with a read_parquet() over the committed
--- part files (or an empty table of the right schema), so a half-finished commit
--- is never visible. To read a store without robo-abc, any Parquet tool can use
--- the globs memory/category=*/part-*.parquet, tables/sources/part-*.parquet,
--- tables/rejects/part-*.parquet and tables/progress/part-*.parquet directly.
+-- The store fills in each {..._source} with a scan of the files of the table
+-- version it reads (or an empty table of the right schema), so a half-finished
+-- commit is never visible. To read a store (format 2.x) without robo-abc, open
+-- its Delta tables memory/, tables/sources/, tables/rejects/ and tables/progress/
+-- with any Delta reader (delta-rs, Spark, Polars, DuckDB's delta extension). A
+-- plain glob of their Parquet files also sees files a compaction replaced, until
+-- vacuum deletes them; format 1.x stores hold only committed files, so there the
+-- globs memory/category=*/part-*.parquet and tables/<name>/part-*.parquet work.
 --
 -- Embeddings are fixed-size float32 lists on disk; DuckDB reads them back as
 -- variable lists: cast them (embedding::FLOAT[{embedding_dim}]) in vector queries.
