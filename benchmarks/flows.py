@@ -29,6 +29,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+# Run as a script, this file's folder is first on sys.path and its name shadows the project's `flows`
+# package: the project root goes first, the folder (for support.common) after everything else.
+sys.path[:] = [str(HERE.parent)] + [p for p in sys.path if Path(p or ".").resolve() != HERE] + [str(HERE)]
 
 CATEGORIES = ("cup", "mug", "knife", "bottle")
 CLIP_KW = {"width": 456, "height": 256, "duration_s": 1.0, "texture_px": 256}
