@@ -355,6 +355,27 @@ def describe(cls, prefix: str = "", defaults=None, method: bool = False) -> list
     return out
 
 
+def paper_config(config):
+    """``config`` (a config dataclass, nested ones included) with every default that is not the paper's
+    (``DIFFERS``) set to the paper's value (``PAPER_VALUE``): the rule the benchmarks' ``@paper`` rows
+    measure the defaults against, in the same run."""
+    cls = type(config)
+    hints = _hints(cls)
+    values = getattr(cls, "PAPER_VALUE", {})
+    missing = set(getattr(cls, "DIFFERS", {})) - set(values)
+    if missing:
+        raise ValueError(f"{cls.__name__}: no PAPER_VALUE for {sorted(missing)}")
+    changes = {}
+    for f in dataclasses.fields(config):
+        if not f.init:
+            continue
+        if dataclasses.is_dataclass(hints[f.name]):
+            changes[f.name] = paper_config(getattr(config, f.name))
+        elif f.name in values:
+            changes[f.name] = values[f.name]
+    return dataclasses.replace(config, **changes)
+
+
 def describe_stage(stage: str) -> list[dict]:
     return describe(stage_class(stage), method=stage in METHOD_STAGES)
 

@@ -47,18 +47,20 @@ DEFAULT_CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", 
 # others and the figures are also given without them. The drawer / door_handle masks that marked the
 # cabinet / door rim were fixed in abc_memory.synth (clips generated before the fix are stale).
 GT_SUSPECT: list[str] = []
-# The defaults before the 2026-12 tuning (``--compare-previous`` builds the precomputed detectors with
-# these too, in the same run, as ``<detector>@previous``).
-PREVIOUS_DEFAULTS = {"postprocess": {"part_coverage": 0.0}}
+# The build defaults of the round before (``--compare-previous`` builds the precomputed detectors with
+# these too, in the same run, as ``<detector>@previous``): keeping only the points on the part the hand's
+# footprint hides (``part_coverage`` 0.5; now the paper's plain mean) and the sharpest clear frame of the
+# window (``sharpness_tolerance`` 0; now the nearest to F_j of those at least 0.7 times as sharp).
+PREVIOUS_DEFAULTS = {"postprocess": {"part_coverage": 0.5}, "clear_frame": {"sharpness_tolerance": 0.0}}
 # The built-in detector's and the skin step's defaults of the round before (``--compare-builtin`` builds the
 # built-in detector with these too, as ``builtin@previous``): {"detector": BuiltinDetectorConfig fields,
 # "build": BuildConfig parts}. Filled in with every default this round changed. (The skin-like round before
 # it, measured against its own predecessor: builtin 0.579 against 0.200 on seed 1, commit b1d460d.)
 PREVIOUS_BUILTIN: dict = {
-    # the round before: "the arm enters the view" measured against the frame border only (so the per-clip
-    # hand colour model never fitted), entry band 8 px
-    "detector": {"arm_entry_from_cover": False, "arm_entry_px": 8},
-    "build": {},
+    # the round before: a second hand region over the object could hold the grasp in some frames and the
+    # run's flicker split it (``single_grasp_one_hand``), and the build defaults of PREVIOUS_DEFAULTS
+    "detector": {"single_grasp_one_hand": False},
+    "build": PREVIOUS_DEFAULTS,
 }
 # The skin step's defaults before the skin-like round, for the precomputed detectors (``--compare-gate``, on by
 # default: the rows ``<detector>@gate-off``, same run): the occlusion gate is a changed default.
@@ -144,11 +146,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--compare-gate", action=argparse.BooleanOptionalAction, default=True,
                     help="also build jsonl/hoa with PREVIOUS_SKIN (the skin step without its occlusion gate), "
                          "reported as <detector>@gate-off")
+    ap.add_argument("--compare-paper", action=argparse.BooleanOptionalAction, default=True,
+                    help="also build every detector with the paper's rule for each build default that is not the "
+                         "paper's (abc_memory.config.paper_config), reported as <detector>@paper")
     ap.add_argument("--gt-suspect", nargs="*", default=GT_SUSPECT,
                     help="categories also left out in the 'without suspect ground truth' figures")
     args = ap.parse_args(argv)
 
     from abc_memory.build import BuildConfig, build_clip, config_hash, resolve_sources
+    from abc_memory.config import paper_config
     from abc_memory.encoders import get_encoder
     from abc_memory.synth.clips import generate_clips
     from abc_memory.synth.gt import load_clip_gt
@@ -170,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.compare_gate:
         gate_off = replace_parts(config, PREVIOUS_SKIN)
         runs += [(f"{det}@gate-off", det, gate_off, None) for det in args.detectors if det != "builtin"]
+    if args.compare_paper:
+        runs += [(f"{det}@paper", det, paper_config(config), None) for det in args.detectors]
     if args.compare_builtin and "builtin" in args.detectors:
         bcfg, bbuild = previous_builtin(config)
         runs.append(("builtin@previous", "builtin", bbuild, bcfg))
@@ -234,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         "config_hash": config_hash(config),
         "previous_config_hash": config_hash(previous_config(config)) if args.compare_previous else None,
         "previous_defaults": PREVIOUS_DEFAULTS if args.compare_previous else None,
+        "paper_config_hash": config_hash(paper_config(config)) if args.compare_paper else None,
         "previous_builtin": PREVIOUS_BUILTIN if args.compare_builtin else None,
         "previous_skin": PREVIOUS_SKIN if args.compare_gate else None,
         "generator": {"key": generator_key(), "skin_model": "two-layer melanin/haemoglobin reflectance "
@@ -396,12 +405,15 @@ def render_md(r: dict) -> str:
               "cardboard table, a held part of wood, beige plastic or bread colour, a sleeve or a distractor "
               "near the clip's own skin tone; the other clips hold nothing skin-like by the generator's own "
               "model. Figures of this file are not comparable with those made on the generator before.",
-              "- `builtin@previous`: the same clips built with the built-in detector's defaults of the round "
-              f"before (`PREVIOUS_BUILTIN`: {json.dumps(PREVIOUS_BUILTIN)}; that round: the arm's entry measured "
-              "against the frame border only, so the per-clip hand colour model never fitted), in the same run.",
+              "- `builtin@previous`: the same clips built with the built-in detector's and the build's defaults "
+              f"of the round before (`PREVIOUS_BUILTIN`: {json.dumps(PREVIOUS_BUILTIN)}), in the same run.",
               "- `<detector>@gate-off` rows: jsonl / hoa built without the skin step's occlusion gate "
               "(`PREVIOUS_SKIN`, `skin.occlusion_gate=false`: skin colour alone, the rule before this round), "
               "same run.",
+              "- `<detector>@paper` rows: the same clips and detections built with the paper's rule for every "
+              "build default that is not the paper's (`abc_memory.config.paper_config`: no amodal object box, no "
+              "occlusion gate, frame-to-frame homographies at full resolution, the plain mean of the mapped "
+              "points), same run.",
               "- `hit_rate` counts records; with a low yield it says little: the yield (records / ground-truth "
               "events) is beside it in every table.",
               "- Timing ratios were measured on a machine shared with other work (2 cores): hit rates are "
@@ -411,10 +423,11 @@ def render_md(r: dict) -> str:
               "often 1-3 px off the mask.",
               "- `<detector>@previous` rows: same clips and detections, built with the defaults before this "
               "round (`PREVIOUS_DEFAULTS`, `--compare-previous`).",
-              "- `postprocess.part_coverage` (0 -> 0.5: keep the points on the colours the hand's footprint "
-              "hides for the most part, i.e. the held part) was chosen on these clips; the held-out check is "
-              "`extraction_seed1.md` (seed 1, 2 clips per category, jsonl/hoa, `--compare-previous`). "
-              "`skin.fingertip_quantile` stays off: it raised the hit rate on neither seed.",
+              "- This round's defaults were chosen on tuning clips of seed 0 only (these 36 and 72 more of the "
+              "same seed, clip indices 3-8): `part_coverage` 0.5 -> 0 (the paper's plain mean; 0.886 against "
+              "0.838 with jsonl, 0.721 against 0.698 built-in), `sharpness_tolerance` 0 -> 0.3 and the built-in "
+              "detector's `single_grasp_one_hand`. Seed 1 is the held-out check. `skin.fingertip_quantile` "
+              "stays off: it raised the hit rate on neither seed.",
               "- Synthetic data changes of this round: the hand's thumb opposes the fingers (it used to point "
               "up along a held cylinder, over a cup's opening or a glass's bowl), and a bottle's label and a "
               "cup's band are part of the body in the ground truth (they are where people hold them).",

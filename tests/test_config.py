@@ -135,7 +135,8 @@ def test_every_field_has_a_source_and_paper_claims_name_real_fields():
     by_field = {r["field"]: r for r in describe_stage("build")}
     assert by_field["postprocess.n_points"]["source"] == "paper" and by_field["postprocess.n_points"]["default"] == 5
     assert by_field["postprocess.radius_px"]["source"] == "paper"
-    assert by_field["postprocess.part_coverage"]["source"] == "not the paper's"
+    assert by_field["postprocess.part_coverage"]["source"] == "paper"
+    assert by_field["clear_frame.sharpness_tolerance"]["source"] == "not the paper's"
     assert by_field["clear_frame.window_before"]["source"] == "paper: not given"
 
 
@@ -158,3 +159,41 @@ def test_config_defaults_command():
     r = _cli("config", "defaults", "--stage", "nope")
     assert r.returncode == 2 and "unknown config stage 'nope'; the stages are build" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_paper_config_sets_every_default_that_is_not_the_papers_to_the_papers_value():
+    """Each ``DIFFERS`` field has a ``PAPER_VALUE``, and ``paper_config`` changes exactly those fields."""
+    from abc_memory.config import paper_config
+
+    for st in STAGES:
+        default = stage_class(st)()
+        paper = paper_config(default)
+        rows = {r["field"]: r for r in describe_stage(st)}
+        changed = set()
+        for field in rows:
+            obj_d, obj_p = default, paper
+            for part in field.split("."):
+                obj_d, obj_p = getattr(obj_d, part), getattr(obj_p, part)
+            if obj_d != obj_p:
+                changed.add(field)
+        differs = {f for f, r in rows.items() if r["source"] == "not the paper's"}
+        # a field said to differ whose default is the paper's value would be a wrong README row
+        assert changed == differs, (st, changed ^ differs)
+    build = paper_config(BuildConfig())
+    assert not build.skin.occlusion_gate and not build.postprocess.object_support
+    assert build.postprocess.part_coverage == 0 and build.homography.max_step == 1
+    assert build.postprocess.n_points == 5 and build.postprocess.radius_px == 4.0  # the paper's own values stay
+
+
+def test_paper_config_names_a_differs_field_without_a_paper_value():
+    from typing import ClassVar
+
+    from abc_memory.config import paper_config
+
+    @dataclasses.dataclass(frozen=True)
+    class Odd:
+        DIFFERS: ClassVar[dict[str, str]] = {"x": "1: the paper's"}
+        x: int = 2
+
+    with pytest.raises(ValueError, match="Odd: no PAPER_VALUE for \\['x'\\]"):
+        paper_config(Odd())

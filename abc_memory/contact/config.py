@@ -50,6 +50,8 @@ class SkinConfig:
     #: defaults that are not the paper's (field -> the paper's rule)
     DIFFERS: ClassVar[dict[str, str]] = {"amodal_object_box": "false: the object box of F_j as detected",
                                          "occlusion_gate": "false: skin colour alone"}
+    #: the paper's value of each ``DIFFERS`` field (``abc_memory.config.paper_config``)
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"amodal_object_box": False, "occlusion_gate": False}
 
     cr_range: tuple[int, int] = (133, 173)
     cb_range: tuple[int, int] = (77, 127)
@@ -107,7 +109,8 @@ class SkinConfig:
 class ClearFrameConfig:
     """F_c: the sharpest frame near F_j where the object is whole and unoccluded."""
 
-    PAPER: ClassVar[dict[str, str]] = {"sharpness_tolerance": "0: the sharpest frame of the window"}
+    DIFFERS: ClassVar[dict[str, str]] = {"sharpness_tolerance": "0: the sharpest frame of the window"}
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"sharpness_tolerance": 0.0}
 
     # Frames searched before / after F_j (paper: "a window" around F_j, size not given). After the
     # touch the hand moves the object, which a scene homography does not follow, and covers it,
@@ -127,8 +130,11 @@ class ClearFrameConfig:
     # drawers), when no frame has the whole box free, a free contact region suffices.
     contact_region_grow: float = 0.25
     # Not in the paper (which takes the sharpest): among frames at least (1 - this) times as sharp as
-    # the sharpest, take the one nearest F_j. 0 = the paper's rule.
-    sharpness_tolerance: float = 0.0
+    # the sharpest, take the one nearest F_j (less camera motion between F_j and F_c, so less parallax
+    # of the hand above the table plane that the homography maps). 0 = the paper's rule. 0.3 was chosen
+    # on 108 tuning clips of seed 0 (0.15-0.5 all within one record of each other), checked on seed 1
+    # (benchmarks/results/extraction*.md).
+    sharpness_tolerance: float = 0.3
     # Object tracking from F_j outwards: least IoU with the previous box; frames a track may miss.
     track_min_iou: float = 0.3
     track_max_gap: int = 3
@@ -140,6 +146,7 @@ class HomographyConfig:
 
     DIFFERS: ClassVar[dict[str, str]] = {"max_step": "1: frame-to-frame homographies",
                                          "work_max_side": "features at full resolution"}
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"max_step": 1, "work_max_side": 0}
 
     feature: str = "orb"
     n_features: int = 500
@@ -166,11 +173,10 @@ class HomographyConfig:
 class PostprocessConfig:
     """The paper's post-processing: mean of the mapped points, 5 points within 4 px, crop of F_c."""
 
-    PAPER: ClassVar[dict[str, str]] = {"n_points": "5 points (Sec. 3.1)", "radius_px": "within 4 px of the mean (Sec. 3.1)"}
-    DIFFERS: ClassVar[dict[str, str]] = {
-        "object_support": "false: the mean of the mapped points, wherever it lies",
-        "part_coverage": "0: the plain mean of the mapped points",
-    }
+    PAPER: ClassVar[dict[str, str]] = {"n_points": "5 points (Sec. 3.1)", "radius_px": "within 4 px of the mean (Sec. 3.1)",
+                                       "part_coverage": "0: the plain mean of the mapped points"}
+    DIFFERS: ClassVar[dict[str, str]] = {"object_support": "false: the mean of the mapped points, wherever it lies"}
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"object_support": False}
 
     n_points: int = 5  # paper
     radius_px: float = 4.0  # paper
@@ -198,9 +204,10 @@ class PostprocessConfig:
     # Not in the paper (needs ``object_support``): keep the mapped points on the object colours
     # that the hand's footprint (points grown by ``part_footprint_px``) covers to at least this
     # share, i.e. the part the hand holds rather than the rest of the object it lies over
-    # (see postprocess.covered_part). 0 = off (the paper). 0.5 was chosen on the extraction
-    # benchmark's seed-0 clips and checked on seed 1 (benchmarks/results/extraction*.md).
-    part_coverage: float = 0.5
+    # (see postprocess.covered_part). 0 = off (the paper), the default: on 108 tuning clips of seed 0 of
+    # the skin-independent generator 0.5 lost to it (hit rate 0.838 against 0.886 with ground-truth
+    # boxes, 0.698 against 0.721 with the built-in detector; benchmarks/results/extraction*.md).
+    part_coverage: float = 0.0
     part_footprint_px: int = 2
 
 

@@ -11,7 +11,7 @@ Not in the paper (``object_support``, on by default): detector boxes are loose
 and a side grip puts skin beside the object, so the mean can fall just off it. A
 colour model of F_c separates the object's pixels from the table around its box;
 mapped points off the object are dropped and a mean still off it moves onto it.
-Also not in the paper (``part_coverage``, on by default; 0 turns it off): keep only the
+Also not in the paper (``part_coverage``, off by default: the paper's plain mean): keep only the
 points on the colours the hand's footprint hides for the most part -- the held part (a
 drawer's handle) rather than the rest of the object the palm lies over (see ``covered_part``).
 """

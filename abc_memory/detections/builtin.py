@@ -495,6 +495,16 @@ class BuiltinDetector(ClipAnalysis):
         if not any(contact):
             return out
         start = contact.index(True)
+        one_hand = self.config.single_grasp_one_hand
+        if one_hand:
+            first = next(h for h in out[frames[start]].hands if h.in_object_contact)
+            side = first.side
+            for i, f in enumerate(frames):
+                if any(h.in_object_contact and h.side != side for h in out[f].hands):
+                    out[f] = replace(out[f], hands=tuple(h if (h.side == side or not h.in_object_contact) else
+                                                         replace(h, state="no_contact", offset=(0.0, 0.0))
+                                                         for h in out[f].hands))
+                contact[i] = any(h.in_object_contact for h in out[f].hands)
         end, gap = start, 0
         for i in range(start + 1, len(frames)):
             if contact[i]:
@@ -507,6 +517,13 @@ class BuiltinDetector(ClipAnalysis):
             if i > end and contact[i]:
                 out[f] = replace(out[f], hands=tuple(replace(h, state="no_contact", offset=(0.0, 0.0))
                                                      for h in out[f].hands))
+            elif one_hand and start < i < end and not contact[i] and out[f].objects:
+                same = [h for h in out[f].hands if h.side == side]
+                if len(same) == 1:
+                    oc = out[f].objects[0].centre
+                    out[f] = replace(out[f], hands=tuple(
+                        replace(h, state=first.state, offset=(oc[0] - h.centre[0], oc[1] - h.centre[1]))
+                        if h is same[0] else h for h in out[f].hands))
         return out
 
     def _contact_type(self, obj: ObjectRegion, w: int, h: int) -> str:

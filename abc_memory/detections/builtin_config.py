@@ -254,6 +254,11 @@ class BuiltinDetectorConfig:
     #: bridged): the clip path finds one grasp (False: every frame whose boxes overlap after the onset)
     single_grasp: bool = True
     single_grasp_gap: int = 5
+    #: ... held by one hand through the run: the side of the run's first contact frame. A contact of the
+    #: other side (a second, spurious hand region over the object) is no contact, and a frame inside the
+    #: run where that hand is seen is contact (its box flickers out of the grown object box), so the run
+    #: is one event (False: either side, and the run's gaps stay gaps)
+    single_grasp_one_hand: bool = True
     # --- long recordings (builtin_stream): the clip path runs on bounded spans of hand activity
     #: a source of at most this many frames is one span (a clip is detected as ``detect`` does); a
     #: longer hand episode is cut into spans of this many frames

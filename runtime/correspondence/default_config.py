@@ -37,6 +37,7 @@ class DefaultConfig:
                                        "canonical_orientation": "false: no canonical turn"}
     DIFFERS: ClassVar[dict[str, str]] = {"variant_vote": "points: the source points' mean best-match similarity",
                                          "similarity_of": "points"}
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"variant_vote": "points", "similarity_of": "points"}
 
     work_size: int = 128  # long side of the working image, px (padded to a square)
     appearance: DaisyConfig = field(default_factory=lambda: DaisyConfig(radius=20.0))

@@ -31,6 +31,7 @@ from runtime.sim.scene import SimConfig, SimResult
 class PipelineConfig:
     PAPER: ClassVar[dict[str, str]] = {"point_source": "the query's answer p*"}
     DIFFERS: ClassVar[dict[str, str]] = {"use_part": "false: the feasible candidate nearest p*, whatever part it holds"}
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"use_part": False}
 
     grasp: GraspConfig = GraspConfig()
     sim: SimConfig = SimConfig()

@@ -39,6 +39,7 @@ from runtime.grasp.model import Grasp, GripperConfig, to_panda_rotation
 @dataclass(frozen=True)
 class SelectConfig:
     DIFFERS: ClassVar[dict[str, str]] = {"score_weight": "0: the feasible candidate nearest p*"}
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"score_weight": 0.0}
 
     max_width: float = 0.08
     max_approach_up: float = 0.1  # approach . world-up above this is "from below"

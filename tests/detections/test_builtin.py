@@ -201,3 +201,38 @@ def test_grasp_without_motion_falls_back():
     assert det._detect_rest(list(range(16)), shapes, [1.0] * 16, smalls, skins, hands, homs) is None
     dets = det.detect(frames)
     assert sorted(dets) == list(range(16))
+
+
+def _frames_for_one_grasp():
+    """Ten frames of one right-hand grasp: contact 2-8, the box out of the object's at 5, and a second,
+    spurious left 'hand' over the object at 6."""
+    from abc_memory.detections.types import FrameDetections, HandDetection, ObjectDetection
+
+    obj = ObjectDetection(box=(100.0, 100.0, 140.0, 140.0), score=0.9)
+    out = {}
+    for f in range(10):
+        state = "portable_object" if 2 <= f <= 8 and f != 5 else "no_contact"
+        hands = [HandDetection(box=(90.0, 110.0, 120.0, 150.0), score=0.9, side="right", state=state)]
+        if f == 6:
+            hands.append(HandDetection(box=(0.0, 0.0, 200.0, 200.0), score=0.9, side="left", state="portable_object"))
+        out[f] = FrameDetections(frame=f, width=320, height=240, hands=tuple(hands), objects=(obj,))
+    return out
+
+
+def _contact_runs(out, side):
+    return [f for f in sorted(out) if any(h.side == side and h.in_object_contact for h in out[f].hands)]
+
+
+def test_one_grasp_is_one_hand_and_one_run():
+    out = BuiltinDetector()._first_run_only(_frames_for_one_grasp())
+    assert _contact_runs(out, "right") == list(range(2, 9))  # the flicker at 5 is bridged
+    assert _contact_runs(out, "left") == []  # the other side's region is no contact
+    right5 = next(h for h in out[5].hands if h.side == "right")
+    assert right5.state == "portable_object" and right5.offset == (15.0, -10.0)  # towards the object's centre
+
+
+def test_one_grasp_without_the_one_hand_rule_keeps_gaps_and_both_sides():
+    det = BuiltinDetector(BuiltinDetectorConfig(single_grasp_one_hand=False))
+    out = det._first_run_only(_frames_for_one_grasp())
+    assert _contact_runs(out, "right") == [2, 3, 4, 7, 8]  # at 6 the spurious region overlaps the object more
+    assert _contact_runs(out, "left") == [6]
