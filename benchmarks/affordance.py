@@ -27,7 +27,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-GOALS = {"sr_seen": 0.70, "sr_unseen": 0.50, "floor_ratio": 1.5, "query_p50_s": 2.0}
+GOALS = {"sr_seen": 0.75, "sr_unseen": 0.50, "floor_ratio": 1.5, "query_p50_s": 2.0}
 
 
 def main(argv=None) -> int:
