@@ -89,12 +89,13 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     res = evaluate(ds, query, EvalConfig(seed=args.seed), progress=True)
     timings["evaluate_s"] = time.perf_counter() - t
-    # Same run, same memory and scenes: the default backend with the paper's variant vote and
-    # similarity (the 5 points only) instead of the object-level ones it uses by default.
+    # Same run, same memory and scenes: the default backend with the other variant vote and similarity
+    # (the paper's 5 points only, or the points plus a grid over the whole source object).
     from runtime.correspondence.default import DefaultBackend, DefaultConfig
 
-    paper_backend = DefaultBackend(DefaultConfig(variant_vote="points", similarity_of="points"))
-    res_paper = evaluate(ds, AffordanceQuery(store, backend=paper_backend), EvalConfig(seed=args.seed, top_k=(5,)))
+    other = "object" if DefaultConfig().variant_vote == "points" else "points"
+    alt_backend = DefaultBackend(DefaultConfig(variant_vote=other, similarity_of=other))
+    res_alt = evaluate(ds, AffordanceQuery(store, backend=alt_backend), EvalConfig(seed=args.seed, top_k=(5,)))
     res_oracle = None
     if oracle_root.exists() and args.detector != "jsonl":
         res_oracle = evaluate(ds, AffordanceQuery(MemoryStore.open(oracle_root)), EvalConfig(seed=args.seed, top_k=(5,)))
@@ -139,11 +140,12 @@ def main(argv=None) -> int:
             "box_centre": {g: fig(g, CENTRE) for g in ("seen", "unseen", "overall")},
             "random_in_box": {g: fig(g, RANDOM) for g in ("seen", "unseen", "overall")},
         },
-        "paper_vote": {g: {"n": res_paper["summary"][g][res_paper["main_method"]]["n"],
-                           "sr": res_paper["summary"][g][res_paper["main_method"]]["sr"],
-                           "nss": res_paper["summary"][g][res_paper["main_method"]]["nss"],
-                           "dtm": res_paper["summary"][g][res_paper["main_method"]]["dtm"]}
-                       for g in ("seen", "unseen", "overall")} | {"backend_id": res_paper["backend_id"]},
+        "other_vote": {g: {"n": res_alt["summary"][g][res_alt["main_method"]]["n"],
+                           "sr": res_alt["summary"][g][res_alt["main_method"]]["sr"],
+                           "nss": res_alt["summary"][g][res_alt["main_method"]]["nss"],
+                           "dtm": res_alt["summary"][g][res_alt["main_method"]]["dtm"]}
+                       for g in ("seen", "unseen", "overall")} | {"backend_id": res_alt["backend_id"], "vote": other},
+        "default_vote": DefaultConfig().variant_vote,
         "oracle_detections": None if res_oracle is None else (
             {g: {"n": res_oracle["summary"][g][res_oracle["main_method"]]["n"],
                  "sr": res_oracle["summary"][g][res_oracle["main_method"]]["sr"],
@@ -206,8 +208,10 @@ def markdown(r: dict) -> str:
         "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     rows_in = [(r["method"], r)]
-    if "paper_vote" in r:
-        rows_in.append((f"{r['method']}, paper's vote (`{r['paper_vote']['backend_id']}`)", r["paper_vote"]))
+    if "other_vote" in r:
+        o = r["other_vote"]
+        name = "the paper's 5-point vote" if o["vote"] == "points" else "object vote (not the paper's)"
+        rows_in.append((f"{r['method']}, {name} (`{o['backend_id']}`)", o))
     if r.get("oracle_detections"):
         rows_in.append((f"{r['method']}, ORACLE memory (renderer-exact detections, "
                         f"{r['oracle_detections']['records']} records)", r["oracle_detections"]))
@@ -216,10 +220,11 @@ def markdown(r: dict) -> str:
         rows.append(f"| {label} | {f(d['seen']['sr'])} | {f(d['seen']['nss'])} | {f(d['seen']['dtm'])} | "
                     f"{f(d['unseen']['sr'])} | {f(d['unseen']['nss'])} | {f(d['unseen']['dtm'])} | "
                     f"{f(d['overall']['sr'])} |")
-    rows += ["", "The paper's-vote row: the same backend scoring the 8 variants, and reporting the similarity "
-             "that ranks the memories, on the 5 contact points only (the paper); the default scores them on "
-             "the points plus a grid over the whole source object (`DefaultConfig.variant_vote`, "
-             "`similarity_of`).", "", "Top-k ablation (SR seen / unseen / all):", ""]
+    rows += ["", f"Default vote: `{r.get('default_vote', 'object')}`. The second row is the same backend with the "
+             "other vote: `points` (the paper) scores the 8 variants, and reports the similarity that ranks the "
+             "memories, on the 5 contact points only; `object` on the points plus a grid over the whole source "
+             "object (`DefaultConfig.variant_vote`, `similarity_of`).", "", "Top-k ablation (SR seen / unseen / all):",
+             ""]
     for k, d in r["top_k"].items():
         rows.append(f"- k={k}: {f(d['seen']['sr'])} / {f(d['unseen']['sr'])} / {f(d['overall']['sr'])}")
     lat = r["latency_s"]
