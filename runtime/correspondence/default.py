@@ -41,11 +41,12 @@ differ by one of the square's 8 symmetries plus shape. The 8 variants'
 descriptors are read off the source's filtered maps (the filters commute with
 the square's symmetries), so a map costs one filter pass per image; the last
 target's dense descriptors are kept, since a query maps k memories onto one
-target. The variant vote and the reported similarity use, besides the source
-points, a grid of points over the whole source object (``variant_vote``,
-``similarity_of``; "points" gives the paper's rule): the variant that aligns the
-objects wins, and the similarity that ranks a query's memories says how well the
-whole memory object matches the target, not only its contact region. The target is searched coarse to fine: descriptors every
+target. The variant vote and the reported similarity use the source points (the
+paper's rule, the default) or, with ``variant_vote`` / ``similarity_of`` =
+"object", also a grid of points over the whole source object: then the variant
+that aligns the objects wins, and the similarity that ranks a query's memories
+says how well the whole memory object matches the target, not only its contact
+region. The target is searched coarse to fine: descriptors every
 ``target_stride`` px, then full resolution around each peak. The reported
 similarity and the variant vote use the coarse grid (the same for every
 variant); ``maps`` are the coarse maps interpolated to target pixels.

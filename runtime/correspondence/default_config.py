@@ -7,7 +7,7 @@ from typing import ClassVar
 
 from .variants import VARIANT_NAMES
 
-BACKEND_VERSION = "v2"  # v2: object-level variant vote and similarity by default
+BACKEND_VERSION = "v3"  # v2: object-level variant vote and similarity by default; v3: the paper's (points) again
 
 
 @dataclass(frozen=True)
@@ -34,10 +34,9 @@ class DefaultConfig:
 
     #: the backend itself is not the paper's (which uses DIFT, ``runtime.correspondence.dift``)
     PAPER: ClassVar[dict[str, str]] = {"variants": "all 8 rotations and flips of the source",
-                                       "canonical_orientation": "false: no canonical turn"}
-    DIFFERS: ClassVar[dict[str, str]] = {"variant_vote": "points: the source points' mean best-match similarity",
-                                         "similarity_of": "points"}
-    PAPER_VALUE: ClassVar[dict[str, object]] = {"variant_vote": "points", "similarity_of": "points"}
+                                       "canonical_orientation": "false: no canonical turn",
+                                       "variant_vote": "points: the source points' mean best-match similarity",
+                                       "similarity_of": "points"}
 
     work_size: int = 128  # long side of the working image, px (padded to a square)
     appearance: DaisyConfig = field(default_factory=lambda: DaisyConfig(radius=20.0))
@@ -79,12 +78,14 @@ class DefaultConfig:
     # similarity of the source points; "object" by that of the points plus ``vote_samples`` points
     # on a grid over the source object, so the variant that aligns the whole object wins (a fork's
     # handle end and tine end both hold locally plausible matches for a handle point).
-    variant_vote: str = "object"
+    variant_vote: str = "points"
     vote_samples: int = 48
     # What ``similarity`` reports, and so how the query ranks its k memories: "points" (the paper)
     # or "object" (as the vote above: how well the whole memory object matches the target).
-    # "object" for both was chosen on benchmarks/affordance.py, which reports the paper's row too.
-    similarity_of: str = "object"
+    # "points" for both: on benchmarks/affordance.py's tuning seed 0 the paper's rule scored SR 0.463
+    # against 0.438 for "object" (seen 0.578 / 0.511, unseen 0.314 / 0.343), with the memory of this
+    # round's extraction defaults; the benchmark reports the other vote in the same run.
+    similarity_of: str = "points"
 
     def __post_init__(self):
         if self.work_size < 16:
@@ -97,7 +98,7 @@ class DefaultConfig:
 
     @property
     def tag(self) -> str:
-        """``default-daisy-v2``, plus a hash of the parameters when they are not the defaults."""
+        """``default-daisy-v3``, plus a hash of the parameters when they are not the defaults."""
         import hashlib
 
         base = f"default-daisy-{BACKEND_VERSION}"

@@ -27,7 +27,7 @@ def test_correspond_prints_json_and_writes_a_picture(tmp_path, capsys):
                                  "--out", str(tmp_path / "pair.png")])
     assert args.func(args) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["backend"] == "default-daisy-v2" and out["variant"] == "rot0"
+    assert out["backend"] == "default-daisy-v3" and out["variant"] == "rot0"
     assert np.hypot(out["target_points"][0][0] - x, out["target_points"][0][1] - y) <= 2.0
     pic = cv2.imread(str(tmp_path / "pair.png"))
     assert pic.shape[1] == 2 * (obj.rgb.shape[1] + 4)

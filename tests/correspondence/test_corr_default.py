@@ -36,7 +36,7 @@ def test_result_unpacks_as_three_and_names_its_variant(backend, mug):
     assert maps.dtype == np.float32 and maps.shape == (5, *mug.rgb.shape[:2])
     assert res.variant in VARIANT_NAMES and set(res.variant_scores) == set(VARIANT_NAMES)
     assert sim == pytest.approx(max(res.variant_scores.values()))
-    assert backend.id == "default-daisy-v2" == res.backend_id
+    assert backend.id == "default-daisy-v3" == res.backend_id
 
 
 def test_self_map_returns_the_same_points(backend, mug):
@@ -109,7 +109,7 @@ def test_foreground_mask_finds_the_object():
 
 def test_no_variants_config_only_tries_rot0(mug):
     b = get_backend("default", config=DefaultConfig(variants=("rot0",)))
-    assert b.id.startswith("default-daisy-v2+") and b.id != get_backend("default").id
+    assert b.id.startswith("default-daisy-v3+") and b.id != get_backend("default").id
     res = b.map_points(mug.rgb, _pts(mug), transform_image(mug.rgb, "rot180"))
     assert list(res.variant_scores) == ["rot0"] and res.variant == "rot0"
 
