@@ -65,6 +65,18 @@ def latency(rows: list[dict]) -> dict:
     return out
 
 
+def memory_key() -> str:
+    """A short hash of the build defaults and the built-in detector's defaults (the memory's recipe)."""
+    import dataclasses
+    import hashlib
+
+    from abc_memory.contact.config import BuildConfig, config_hash
+    from abc_memory.detections.builtin_config import BuiltinDetectorConfig
+
+    recipe = [config_hash(BuildConfig()), dataclasses.asdict(BuiltinDetectorConfig())]
+    return hashlib.sha256(json.dumps(recipe, sort_keys=True, default=str).encode()).hexdigest()[:10]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="2 scenes per category and fewer memory clips")
@@ -96,7 +108,10 @@ def main(argv=None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
 
-    store_dir, oracle_dir = work / "store", work / "store_oracle"
+    # the memory is built once per build config and built-in detector config: a changed default builds anew
+    # rather than reusing a memory of the defaults before
+    key = memory_key()
+    store_dir, oracle_dir = work / f"store-{key}", work / f"store_oracle-{key}"
     if not (work / "clips" / "index.json").exists():
         generate_clips(work / "clips", list(SEEN_CATEGORIES), clips_per, args.seed, formats=("mp4",))
     for d, det in ((store_dir, "builtin"), (oracle_dir, "hoa")):
@@ -212,16 +227,18 @@ def _commit() -> str:
 def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup) -> dict:
     from abc_memory.store import MemoryStore
 
+    key = memory_key()
+
     res = {
         "benchmark": "grasp",
         "commit": _commit(),
         "quick": bool(args.quick),
         "seed": int(args.seed),
         "scenes_per_category": per,
-        "memory": {"clips_per_category": clips_per, "records": store.count(), "categories": store.categories(),
+        "memory": {"key": key, "clips_per_category": clips_per, "records": store.count(), "categories": store.categories(),
                    "encoder_id": store.info.encoder_id, "detector": "builtin",
                    "oracle_records": MemoryStore.open(Path(args.work) / f"{'quick' if args.quick else 'full'}"
-                                                      f"_seed{args.seed}_clips{clips_per}" / "store_oracle",
+                                                      f"_seed{args.seed}_clips{clips_per}" / f"store_oracle-{key}",
                                                       readonly=True).count()},
         "object_points": "query box minus the table (no renderer mask) unless the row says object_mask",
         "backends": {"encoder": store.info.encoder_id, "correspondence": backend_id,
