@@ -1,12 +1,14 @@
 """Affordance benchmark: SR / NSS / DTM of the weight-free defaults on synthetic data, with floors.
 
 Memory: synthetic egocentric clips of the seen categories (``--clips`` per category,
-default encoder), built twice from the same clips: with the built-in detector (the
+6 by default, rendered once per seed and generator and reused; default encoder), built twice from the same clips: with the built-in detector (the
 headline: no renderer input reaches the memory) and with the renderer's exact
 detections (``jsonl``; the row labelled ORACLE). Evaluation: synthetic AGD20K-layout
 scenes of the seen and unseen categories (``--scenes`` per category), default
 correspondence. Beside every figure, in the same run: the object-box centre and a
-seeded random point in the box. The headline seed is the held-out seed 1 (``make
+seeded random point in the box, the paper's selection among the k memories (the highest
+correspondence similarity; the default is the consensus of the k mapped points) and the
+correspondence backend's other variant vote. The headline seed is the held-out seed 1 (``make
 bench``); the defaults were tuned on seed 0. Writes ``benchmarks/results/affordance.json`` and ``.md``, and the
 full evaluation report (tables, plots, per-image metrics) in
 ``benchmarks/results/affordance/``.
@@ -32,7 +34,10 @@ GOALS = {"sr_seen": 0.75, "sr_unseen": 0.50, "floor_ratio": 1.5, "query_p50_s": 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--clips", type=int, default=2, help="memory clips per seen category (>= 2)")
+    # 6 clips per category: with 2, one bad record left a category with one memory or none, and a seen
+    # query's top-5 had at most 2 candidates. On the tuning seed 0 (the paper's selection): 2 clips SR
+    # 0.578 / 0.314, 3 clips 0.689 / 0.314, 6 clips 0.689 / 0.400 (seen / unseen).
+    ap.add_argument("--clips", type=int, default=6, help="memory clips per seen category (>= 2)")
     ap.add_argument("--scenes", type=int, default=5, help="evaluation scenes per category (>= 5)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--detector", default="builtin", choices=["builtin", "jsonl", "hoa"],
@@ -48,7 +53,6 @@ def main(argv=None) -> int:
 
     from abc_memory.build import build
     from abc_memory.store import MemoryStore
-    from abc_memory.synth.clips import generate_clips
     from abc_memory.synth.objects import SEEN_CATEGORIES, UNSEEN_CATEGORIES
     from abc_memory.synth.scenes import generate_scenes
     from runtime.eval.agd20k import open_dataset
@@ -63,11 +67,13 @@ def main(argv=None) -> int:
     seen, unseen = list(SEEN_CATEGORIES), list(UNSEEN_CATEGORIES)
     timings = {}
 
+    from support.common import cached_clips
+
     t = time.perf_counter()
-    clips, store_root = work / "clips", work / "store"
+    store_root = work / "store"
+    clips = cached_clips("affordance", seen, args.clips, args.seed)
+    timings["synth_clips_s"] = time.perf_counter() - t
     if not (args.reuse and store_root.exists()):
-        generate_clips(clips, seen, args.clips, args.seed)
-        timings["synth_clips_s"] = time.perf_counter() - t
         t = time.perf_counter()
         summary = build([clips], store_root, labels="auto", detector=args.detector, encoder="default",
                         progress=False)
@@ -96,6 +102,14 @@ def main(argv=None) -> int:
     other = "object" if DefaultConfig().variant_vote == "points" else "points"
     alt_backend = DefaultBackend(DefaultConfig(variant_vote=other, similarity_of=other))
     res_alt = evaluate(ds, AffordanceQuery(store, backend=alt_backend), EvalConfig(seed=args.seed, top_k=(5,)))
+    # ... and the paper's selection among the k memories (the default's, when the default is the paper's)
+    from abc_memory.config import paper_config
+    from runtime.query import QueryConfig
+
+    sel_cfg = paper_config(QueryConfig())
+    if sel_cfg.selection == QueryConfig().selection:
+        sel_cfg = QueryConfig(selection="consensus")
+    res_sel = evaluate(ds, AffordanceQuery(store, config=sel_cfg), EvalConfig(seed=args.seed, top_k=(5,)))
     res_oracle = None
     if oracle_root.exists() and args.detector != "jsonl":
         res_oracle = evaluate(ds, AffordanceQuery(MemoryStore.open(oracle_root)), EvalConfig(seed=args.seed, top_k=(5,)))
@@ -120,9 +134,13 @@ def main(argv=None) -> int:
     main_m = res["main_method"]
     s = res["summary"]
 
-    def fig(group, m):
-        a = s[group][m]
+    def fig(group, m, summary=s):
+        a = summary[group][m]
         return {"n": a["n"], "sr": a["sr"], "nss": a["nss"], "dtm": a["dtm"]}
+
+    def main_figs(other: dict) -> dict:
+        """seen / unseen / overall figures of another run's headline method."""
+        return {g: fig(g, other["main_method"], other["summary"]) for g in ("seen", "unseen", "overall")}
 
     lat = res["latency"]
     result = {
@@ -140,18 +158,13 @@ def main(argv=None) -> int:
             "box_centre": {g: fig(g, CENTRE) for g in ("seen", "unseen", "overall")},
             "random_in_box": {g: fig(g, RANDOM) for g in ("seen", "unseen", "overall")},
         },
-        "other_vote": {g: {"n": res_alt["summary"][g][res_alt["main_method"]]["n"],
-                           "sr": res_alt["summary"][g][res_alt["main_method"]]["sr"],
-                           "nss": res_alt["summary"][g][res_alt["main_method"]]["nss"],
-                           "dtm": res_alt["summary"][g][res_alt["main_method"]]["dtm"]}
-                       for g in ("seen", "unseen", "overall")} | {"backend_id": res_alt["backend_id"], "vote": other},
+        "other_vote": main_figs(res_alt) | {"backend_id": res_alt["backend_id"], "vote": other},
         "default_vote": DefaultConfig().variant_vote,
+        "other_selection": main_figs(res_sel) | {"selection": sel_cfg.selection,
+                                                 "paper": sel_cfg.selection == paper_config(QueryConfig()).selection},
+        "default_selection": QueryConfig().selection,
         "oracle_detections": None if res_oracle is None else (
-            {g: {"n": res_oracle["summary"][g][res_oracle["main_method"]]["n"],
-                 "sr": res_oracle["summary"][g][res_oracle["main_method"]]["sr"],
-                 "nss": res_oracle["summary"][g][res_oracle["main_method"]]["nss"],
-                 "dtm": res_oracle["summary"][g][res_oracle["main_method"]]["dtm"]}
-             for g in ("seen", "unseen", "overall")}
+            main_figs(res_oracle)
             | {"records": MemoryStore.open(oracle_root).count(), "detector": "jsonl (renderer-exact)"}),
         "top_k": {str(k): {g: fig(g, f"robo-abc k={k}") for g in ("seen", "unseen", "overall")}
                   for k in res["config"]["top_k"]},
@@ -212,6 +225,11 @@ def markdown(r: dict) -> str:
         o = r["other_vote"]
         name = "the paper's 5-point vote" if o["vote"] == "points" else "object vote (not the paper's)"
         rows_in.append((f"{r['method']}, {name} (`{o['backend_id']}`)", o))
+    if "other_selection" in r:
+        o = r["other_selection"]
+        name = ("the paper's selection (highest correspondence similarity)" if o["paper"]
+                else f"selection `{o['selection']}` (not the paper's)")
+        rows_in.append((f"{r['method']}, {name}", o))
     if r.get("oracle_detections"):
         rows_in.append((f"{r['method']}, ORACLE memory (renderer-exact detections, "
                         f"{r['oracle_detections']['records']} records)", r["oracle_detections"]))
@@ -220,7 +238,11 @@ def markdown(r: dict) -> str:
         rows.append(f"| {label} | {f(d['seen']['sr'])} | {f(d['seen']['nss'])} | {f(d['seen']['dtm'])} | "
                     f"{f(d['unseen']['sr'])} | {f(d['unseen']['nss'])} | {f(d['unseen']['dtm'])} | "
                     f"{f(d['overall']['sr'])} |")
-    rows += ["", f"Default vote: `{r.get('default_vote', 'object')}`. The second row is the same backend with the "
+    rows += ["", f"Default selection among the k memories: `{r.get('default_selection', 'similarity')}` "
+             "(`QueryConfig.selection`: `consensus` answers with the mapped point the other memories' points, "
+             "weighted by their similarity, support most; `similarity`, the paper's, with the memory of the "
+             "highest correspondence similarity). "
+             f"Default vote: `{r.get('default_vote', 'object')}`. The second row is the same backend with the "
              "other vote: `points` (the paper) scores the 8 variants, and reports the similarity that ranks the "
              "memories, on the 5 contact points only; `object` on the points plus a grid over the whole source "
              "object (`DefaultConfig.variant_vote`, `similarity_of`).", "", "Top-k ablation (SR seen / unseen / all):",

@@ -29,7 +29,6 @@ clips of an older generator are never reused). Run:
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import platform
 import statistics
@@ -38,6 +37,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
+from support.common import generator_key
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -70,14 +70,6 @@ GOALS = {
     "builtin": {"hit_rate": 0.85, "yield": 0.85, "skin_like_hit_rate": 0.75},
     "time_ratio_max": 2.0,
 }
-
-
-def generator_key() -> str:
-    """A short hash of the generator's source (``abc_memory/synth/*.py``): clips are cached per key."""
-    h = hashlib.sha256()
-    for p in sorted((ROOT / "abc_memory" / "synth").glob("*.py")):
-        h.update(p.read_bytes())
-    return h.hexdigest()[:10]
 
 
 def _mask_at(mask: np.ndarray, x: float, y: float) -> bool:

@@ -178,7 +178,7 @@ VARIANTS = {
     "query": ("builtin", False, "query"),
     "query_oracle_detections": ("oracle", False, "query"),
     "query_object_mask": ("builtin", True, "query"),
-    "query_paper_choice": ("builtin", False, "query"),  # the paper's grasp choice: plain nearest feasible to p*
+    "query_paper_choice": ("builtin", False, "query"),  # the paper's rules: query selection and grasp choice
     "ground_truth": ("builtin", False, "ground_truth"),
     "ground_truth_object_mask": ("builtin", True, "ground_truth"),
 }
@@ -187,10 +187,10 @@ _PIPES: dict = {}
 
 def _run_scene(job):
     """One scene, every variant (in a worker process; one pipeline per memory and mask setting)."""
-    from dataclasses import replace
-
+    from abc_memory.config import paper_config
     from abc_memory.store import MemoryStore
     from runtime.grasp.pipeline import PipelineConfig, ScenePipeline
+    from runtime.query import AffordanceQuery, QueryConfig
 
     store_dir, oracle_dir, sd, vids, with_video = job
     sd = Path(sd)
@@ -201,10 +201,12 @@ def _run_scene(job):
         if key not in _PIPES:
             root = store_dir if memory == "builtin" else oracle_dir
             cfg = PipelineConfig(use_object_mask=use_mask)
-            if paper:  # no part-first ordering, no score weight: argmin ||t(g) - p*|| over the feasible
-                cfg = replace(cfg, use_part=False, grasp=replace(cfg.grasp, select=replace(cfg.grasp.select,
-                                                                                          score_weight=0.0)))
-            _PIPES[key] = ScenePipeline(MemoryStore.open(root, readonly=True), cfg)
+            store = MemoryStore.open(root, readonly=True)
+            if paper:  # the memory of the highest similarity; argmin ||t(g) - p*|| over the feasible: no part,
+                # no score weight (every default that is not the paper's set to the paper's, paper_config)
+                _PIPES[key] = ScenePipeline(AffordanceQuery(store, config=paper_config(QueryConfig())), paper_config(cfg))
+            else:
+                _PIPES[key] = ScenePipeline(store, cfg)
         pipe = _PIPES[key]
         video = Path(vids) / f"{sd.name}_{name}.mp4" if with_video and name in ("query", "ground_truth") else None
         frame = Path(vids) / f"{sd.name}_{name}.png" if name in ("query", "ground_truth") else None
@@ -266,7 +268,7 @@ def _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_fail
 _ORACLE_LABELS = {
     "query_oracle_detections": "query, ORACLE memory (renderer-exact detections)",
     "query_object_mask": "query, ORACLE object mask (renderer)",
-    "query_paper_choice": "query, the paper's grasp choice (nearest feasible to p*, no part, no score)",
+    "query_paper_choice": "query, the paper's rules (memory of the highest similarity; nearest feasible grasp to p*, no part, no score)",
     "ground_truth_object_mask": "ground truth point, ORACLE object mask",
 }
 

@@ -61,3 +61,34 @@ def write_results(name: str, payload, markdown: str) -> Path:
     path.write_text(json.dumps(payload, indent=2, default=str) + "\n")
     (RESULTS / f"{name}.md").write_text(markdown.rstrip() + "\n")
     return path
+
+
+def generator_key() -> str:
+    """A short hash of the synthetic generator's source (``abc_memory/synth/*.py``): rendered clips are
+    cached per key, so a change to the generator renders them again."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for p in sorted((Path(__file__).resolve().parents[2] / "abc_memory" / "synth").glob("*.py")):
+        h.update(p.read_bytes())
+    return h.hexdigest()[:10]
+
+
+def cached_clips(name: str, categories, per_category: int, seed: int) -> Path:
+    """``per_category`` synthetic clips of each of ``categories`` at ``seed``, rendered once into
+    ``work/clips/<name>-seed<S>-n<N>-g<generator key>`` and reused by later runs (rendering is most of a
+    benchmark's set-up time). The folder appears whole or not at all: it is rendered beside and renamed."""
+    import shutil
+
+    from abc_memory.synth.clips import generate_clips
+
+    out = WORK / "clips" / f"{name}-seed{seed}-n{per_category}-g{generator_key()}"
+    index = out / "index.json"
+    if index.exists() and set(json.loads(index.read_text()).get("categories", [])) == set(categories):
+        return out
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    generate_clips(tmp, list(categories), per_category, seed)
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.rename(out)
+    return out

@@ -27,8 +27,11 @@ def test_point_lands_on_the_handle_in_full_image_pixels(fake_store):
     assert ans.seen is True
     assert all(m.category == "mug" for m in ans.memories)
     assert len(ans.memories) == 3 and fake_store.backend.calls == 3
-    sims = [m.correspondence_similarity for m in ans.memories]
-    assert ans.chosen == int(np.argmax(sims))
+    # the paper's rule answers with the memory of the highest correspondence similarity
+    paper = make_query(fake_store, selection="similarity").query(img, box=box, category="mug", k=3)
+    sims = [m.correspondence_similarity for m in paper.memories]
+    assert paper.chosen == int(np.argmax(sims))
+    assert 40 + 56 <= paper.point[0] < 40 + 70, paper.point
     # retrieval order is kept
     rs = [m.retrieval_similarity for m in ans.memories]
     assert rs == sorted(rs, reverse=True)
@@ -178,14 +181,16 @@ def test_workers_do_not_change_the_answer(fake_store):
 
 
 def test_consensus_selection():
+    from abc_memory.config import paper_config
     from runtime.query import RetrievedMemory, select
 
     def mem(pt, sim):
         return RetrievedMemory("i", "c", 0.5, sim, pt, np.zeros((5, 2)), np.zeros((5, 2)))
 
     mems = [mem((10, 10), 0.9), mem((50, 50), 0.8), mem((52, 50), 0.8), mem((49, 51), 0.7)]
-    assert select(mems, QueryConfig(), 100.0) == 0  # the paper: highest similarity
-    assert select(mems, QueryConfig(selection="consensus"), 100.0) in (1, 2, 3)  # three agree near (50, 50)
+    assert select(mems, QueryConfig(selection="similarity"), 100.0) == 0  # the paper: highest similarity
+    assert select(mems, QueryConfig(), 100.0) in (1, 2, 3)  # the default: three agree near (50, 50)
+    assert select(mems, paper_config(QueryConfig()), 100.0) == 0  # the paper's rule, as the benchmarks run it
     assert select(mems[:1], QueryConfig(selection="consensus"), 100.0) == 0
     with pytest.raises(ValueError, match="selection"):
         QueryConfig(selection="vote")
