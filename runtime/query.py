@@ -12,11 +12,10 @@ Robo-ABC at run time (Sec. 3.3 and the appendix, "Affordance Mapping"):
    ``map_many`` takes the k memories at once: DIFT computes the target's features
    once and reads the memories' from its source-feature cache);
 4. answer with one memory's averaged mapped point, in pixels of the full image:
-   the paper takes the memory whose correspondence similarity is highest
-   (``selection="similarity"``); the default takes the mapped point that the
-   other memories' points, weighted by their similarity, support most
-   (``"consensus"``, not the paper's: one memory whose crop or contact points
-   are wrong cannot outvote several that agree).
+   the memory whose correspondence similarity is highest (the paper,
+   ``selection="similarity"``), or the mapped point that the other memories'
+   points, weighted by their similarity, support most (``"consensus"``, a
+   switch not in the paper).
 
 The answer names the encoder and backend that made it and times each stage.
 """
@@ -39,10 +38,9 @@ class QueryConfig:
 
     PAPER: ClassVar[dict[str, str]] = {
         "top_k": "k = 5 (Table 4)",
+        "selection": "the memory with the highest correspondence similarity",
         "snap_to_mask": "false (the switch is not in the paper)",
     }
-    DIFFERS: ClassVar[dict[str, str]] = {"selection": "similarity: the memory with the highest correspondence similarity"}
-    PAPER_VALUE: ClassVar[dict[str, object]] = {"selection": "similarity"}
 
     top_k: int = 5  # memories retrieved (the paper's Table 4 picks k = 5)
     crop_margin: float = 0.1  # box grown by this fraction per side: the memory crops' margin (PostprocessConfig)
@@ -50,11 +48,12 @@ class QueryConfig:
     snap_to_mask: bool = False  # not in the paper: move a point that left the given mask onto its nearest pixel
     # How the answer is picked among the k mapped memories. "similarity" (the paper): the memory with the
     # highest correspondence similarity. "consensus" (not in the paper): the mapped point most supported by
-    # the others, sum_j sim_j * exp(-d_ij^2 / (2 (sigma * crop diagonal)^2)). "consensus" by default: on
-    # benchmarks/affordance.py's tuning seed 0 it scored at least the paper's rule in every memory tried
-    # (2, 3 and 6 clips per category, and renderer-exact detections), unseen SR +0.06 to +0.14; the
-    # benchmark reports the paper's rule in the same run. consensus_sigma was not tuned.
-    selection: str = "consensus"
+    # the others, sum_j sim_j * exp(-d_ij^2 / (2 (sigma * crop diagonal)^2)). The paper's rule stays the
+    # default: on benchmarks/affordance.py's tuning seeds (built-in memory, 6 clips per category) consensus
+    # minus similarity in overall SR was +0.04 (seed 0), +0.13 (seed 3), -0.10 (seed 4): a mean of +0.02
+    # with a standard error of 0.07, no evidence for a default that is not the paper's. The benchmark
+    # reports consensus in the same run. consensus_sigma was not tuned.
+    selection: str = "similarity"
     consensus_sigma: float = 0.1
     workers: int = 2  # threads mapping the k memories (backends without map_many); the answer does not depend on it
 

@@ -188,9 +188,9 @@ def test_consensus_selection():
         return RetrievedMemory("i", "c", 0.5, sim, pt, np.zeros((5, 2)), np.zeros((5, 2)))
 
     mems = [mem((10, 10), 0.9), mem((50, 50), 0.8), mem((52, 50), 0.8), mem((49, 51), 0.7)]
-    assert select(mems, QueryConfig(selection="similarity"), 100.0) == 0  # the paper: highest similarity
-    assert select(mems, QueryConfig(), 100.0) in (1, 2, 3)  # the default: three agree near (50, 50)
-    assert select(mems, paper_config(QueryConfig()), 100.0) == 0  # the paper's rule, as the benchmarks run it
+    assert select(mems, QueryConfig(), 100.0) == 0  # the default, the paper's: highest similarity
+    assert select(mems, paper_config(QueryConfig()), 100.0) == 0
+    assert select(mems, QueryConfig(selection="consensus"), 100.0) in (1, 2, 3)  # three agree near (50, 50)
     assert select(mems[:1], QueryConfig(selection="consensus"), 100.0) == 0
     with pytest.raises(ValueError, match="selection"):
         QueryConfig(selection="vote")
