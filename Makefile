@@ -57,7 +57,8 @@ lock:
 demo: $(STAMP)
 	$(BIN)/robo-abc demo --out demo_out
 
-# Every benchmark with the settings the README headlines (tuning seed 0, held-out seed 1 where there is one);
+# Every benchmark with the settings the README headlines (tuning seed 0, held-out seed 1 where there is one;
+# the affordance benchmark also tunes on seeds 3 and 4);
 # each results file records its commit and seed. Hours on 2 cores.
 bench: $(STAMP)
 	$(BIN)/python benchmarks/retrieval.py
@@ -71,6 +72,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors builtin --name extraction_seed1_builtin
 	$(BIN)/python benchmarks/affordance.py --seed 1
 	$(BIN)/python benchmarks/affordance.py --seed 0
+	$(BIN)/python benchmarks/affordance.py --seed 3  # more tuning seeds: the query's selection rule
+	$(BIN)/python benchmarks/affordance.py --seed 4
 	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 1
 	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 0 --name grasp_seed0
 	$(BIN)/python benchmarks/dift_cache.py
