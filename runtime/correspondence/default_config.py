@@ -84,7 +84,9 @@ class DefaultConfig:
     # or "object" (as the vote above: how well the whole memory object matches the target).
     # "points" for both: on benchmarks/affordance.py's tuning seed 0 the paper's rule scored SR 0.463
     # against 0.438 for "object" (seen 0.578 / 0.511, unseen 0.314 / 0.343), with the memory of this
-    # round's extraction defaults; the benchmark reports the other vote in the same run.
+    # round's extraction defaults; the benchmark reports the other vote in the same run. With the
+    # benchmark's later 6-clip memory, "object" against "points" in overall SR: -0.04 (seed 0), +0.01
+    # (seed 3), -0.03 (seed 4).
     similarity_of: str = "points"
 
     def __post_init__(self):
