@@ -9,7 +9,7 @@ correspondence. Beside every figure, in the same run: the object-box centre and 
 seeded random point in the box, the paper's selection among the k memories (the highest
 correspondence similarity; the default is the consensus of the k mapped points) and the
 correspondence backend's other variant vote. The headline seed is the held-out seed 1 (``make
-bench``); the defaults were tuned on seed 0. Writes ``benchmarks/results/affordance.json`` and ``.md``, and the
+bench``); the defaults were tuned on seeds 0, 3 and 4. Writes ``benchmarks/results/affordance.json`` and ``.md``, and the
 full evaluation report (tables, plots, per-image metrics) in
 ``benchmarks/results/affordance/``.
 
@@ -37,9 +37,10 @@ def main(argv=None) -> int:
     # 6 clips per category: with 2, one bad record left a category with one memory or none, and a seen
     # query's top-5 had at most 2 candidates. On the tuning seed 0 (the paper's selection): 2 clips SR
     # 0.578 / 0.314, 3 clips 0.689 / 0.314, 6 clips 0.689 / 0.400 (seen / unseen).
-    ap.add_argument("--clips", type=int, default=6, help="memory clips per seen category (>= 2)")
+    ap.add_argument("--clips", type=int, default=6, help="memory clips per seen category (default 6; >= 2)")
     ap.add_argument("--scenes", type=int, default=5, help="evaluation scenes per category (>= 5)")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0,
+                    help="1 is the held-out seed the README headlines; 0, 3 and 4 are the tuning seeds")
     ap.add_argument("--detector", default="builtin", choices=["builtin", "jsonl", "hoa"],
                     help="detector of the headline memory (default builtin; jsonl = the renderer's exact detections)")
     ap.add_argument("--name", default=None, help="results name (default affordance, or affordance_seed<N>)")
