@@ -65,8 +65,10 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/store.py
 	$(BIN)/python benchmarks/synth.py
 	$(BIN)/python benchmarks/encoders.py
-	$(BIN)/python benchmarks/correspondence.py
-	$(BIN)/python benchmarks/detector.py
+	$(BIN)/python benchmarks/correspondence.py --seed 1
+	$(BIN)/python benchmarks/correspondence.py --seed 0 --name correspondence_seed0
+	$(BIN)/python benchmarks/detector.py --seed 1
+	$(BIN)/python benchmarks/detector.py --seed 0 --name detector_seed0
 	$(BIN)/python benchmarks/extraction.py --compare-previous
 	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors jsonl hoa --compare-previous --name extraction_seed1
 	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors builtin --name extraction_seed1_builtin

@@ -10,8 +10,13 @@ Two tasks (objects from ``runtime.correspondence.synthetic``):
 - ``cross``: a crop of one instance mapped onto another instance (other shape
   parameters, colours, pose) of the same category, and onto other categories
   with a long handle (pan, knife, hammer). Hit = the mean mapped point lies on
-  the target's handle (dilated by 2 px). These objects' seeds were not used
-  when the default's weights were chosen.
+  the target's handle (dilated by 2 px).
+
+Seeds: ``--seed S`` draws every object, warp and point set from render seeds
+``base + i + 100000 * S``. Seed 0 holds the pairs this benchmark showed while the
+backend was developed (its weights were tuned on render seeds 3000+i / 4000+i
+of the same space); seed 1, the default and the headline, is held out: none of its
+pairs was looked at before its settings were fixed.
 
 Methods: ``default`` (8 variants), ``default-rot0`` (no variants),
 ``default-canonical`` (both objects turned to their major axis first),
@@ -19,7 +24,7 @@ Methods: ``default`` (8 variants), ``default-rot0`` (no variants),
 trivial ``relative-position`` baseline (the same fraction of the crop box) and
 ``crop-centre``. Speed: ms per map of 5 points x 8 variants, p50 over the runs.
 
-    python benchmarks/correspondence.py [--pairs 40] [--quick]
+    python benchmarks/correspondence.py [--seed 1] [--pairs 40] [--quick] [--name correspondence]
 """
 
 from __future__ import annotations
@@ -30,13 +35,15 @@ import time
 from dataclasses import replace
 
 import numpy as np
-from support.common import machine, pct, write_results  # noqa: E402
+from support.common import commit, machine, pct, provenance, write_results  # noqa: E402
 
 from runtime.correspondence import get_backend  # noqa: E402
 from runtime.correspondence.default import DefaultConfig  # noqa: E402
 from runtime.correspondence.synthetic import apply_affine, points_near, render_object, warp_pair  # noqa: E402
 
 LONG_HANDLED = ("pan", "knife", "hammer")
+#: render seeds of one benchmark seed lie this far apart (``base + i + SEED_STRIDE * seed``)
+SEED_STRIDE = 100_000
 
 
 def relative_position(src, pts, tgt):
@@ -67,7 +74,7 @@ def methods():
     return out
 
 
-def speed(n: int = 20) -> dict:
+def speed(n: int = 20, offset: int = 0) -> dict:
     """ms per map: 8 variants vs 1 (the cost of the variants), and a second map
     onto the same target (a query's k memories; the target's descriptors are kept)."""
     load_before = os.getloadavg()[0]
@@ -75,9 +82,9 @@ def speed(n: int = 20) -> dict:
     b1 = get_backend("default", config=replace(DefaultConfig(), variants=("rot0",)))
     t8, t1, tc = [], [], []
     for i in range(n):
-        src = render_object(("mug", "pan", "knife", "hammer")[i % 4], seed=9000 + i)
-        other = render_object(("mug", "pan", "knife", "hammer")[(i + 1) % 4], seed=9500 + i)
-        pts = points_near(src.contact, 5, 4.0, seed=i, shape=src.rgb.shape)
+        src = render_object(("mug", "pan", "knife", "hammer")[i % 4], seed=offset + 9000 + i)
+        other = render_object(("mug", "pan", "knife", "hammer")[(i + 1) % 4], seed=offset + 9500 + i)
+        pts = points_near(src.contact, 5, 4.0, seed=offset + i, shape=src.rgb.shape)
         for b, out in ((b1, t1), (b8, t8)):
             tgt = np.ascontiguousarray(other.rgb[:, ::-1]) if b is b8 else other.rgb  # a new target each time
             t0 = time.perf_counter()
@@ -95,13 +102,13 @@ def speed(n: int = 20) -> dict:
     }
 
 
-def warp_task(n_pairs: int, meths, times):
+def warp_task(n_pairs: int, meths, times, offset: int = 0):
     cats = ("mug", "pan", "knife", "hammer")
     errs = {k: [] for k in meths}
     for i in range(n_pairs):
-        obj = render_object(cats[i % len(cats)], seed=1000 + i)
-        pts = points_near(obj.contact, 5, 4.0, seed=i, shape=obj.rgb.shape)
-        tgt, M = warp_pair(obj, seed=2000 + i)
+        obj = render_object(cats[i % len(cats)], seed=offset + 1000 + i)
+        pts = points_near(obj.contact, 5, 4.0, seed=offset + i, shape=obj.rgb.shape)
+        tgt, M = warp_pair(obj, seed=offset + 2000 + i)
         truth = apply_affine(M, pts)
         long_side = max(tgt.shape[:2])
         for k, f in meths.items():
@@ -130,7 +137,7 @@ def _hit(mask: np.ndarray, pts: np.ndarray) -> bool:
     return bool(0 <= yi < m.shape[0] and 0 <= xi < m.shape[1] and m[yi, xi])
 
 
-def cross_task(n_pairs: int, meths):
+def cross_task(n_pairs: int, meths, offset: int = 0):
     res = {}
     for kind in ("same-category", "cross-category"):
         hits = {k: [] for k in meths}
@@ -141,10 +148,10 @@ def cross_task(n_pairs: int, meths):
             else:
                 cs = LONG_HANDLED[i % 3]
                 ct = LONG_HANDLED[(i + 1 + (i // 3) % 2) % 3]
-            # Seeds held out from tuning the default's weights (tuned on 3000+i / 4000+i).
-            src = render_object(cs, seed=7000 + i)
-            tgt = render_object(ct, seed=8000 + i)
-            pts = points_near(src.contact, 5, 4.0, seed=i, shape=src.rgb.shape)
+            # never the render seeds the default's weights were tuned on (3000+i / 4000+i of seed 0)
+            src = render_object(cs, seed=offset + 7000 + i)
+            tgt = render_object(ct, seed=offset + 8000 + i)
+            pts = points_near(src.contact, 5, 4.0, seed=offset + i, shape=src.rgb.shape)
             for k, f in meths.items():
                 hits[k].append(_hit(tgt.handle_mask, f(src.rgb, pts, tgt.rgb)))
         res[kind] = {k: float(np.mean(v)) for k, v in hits.items()}
@@ -155,13 +162,22 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--pairs", type=int, default=40, help="pairs per task")
     ap.add_argument("--quick", action="store_true", help="8 pairs per task (smoke run)")
+    ap.add_argument("--seed", type=int, default=1,
+                    help="pairs from render seeds base + i + 100000 * SEED; 1 (default): held out, the headline; "
+                         "0: the pairs seen while the backend was developed")
+    ap.add_argument("--name", default="correspondence", help="results file name (benchmarks/results/NAME.json)")
     args = ap.parse_args(argv)
+    if args.seed < 0:
+        ap.error(f"--seed must be >= 0, got {args.seed}")
     n = 8 if args.quick else args.pairs
+    offset = SEED_STRIDE * args.seed
     meths = methods()
     times: list[float] = []
-    sp = speed(8 if args.quick else 20)
-    warp = warp_task(n, meths, times)
-    cross = cross_task(n, meths)
+    sp = speed(8 if args.quick else 20, offset)
+    warp = warp_task(n, meths, times, offset)
+    cross = cross_task(n, meths, offset)
+    role = "held out" if args.seed == 1 else ("tuning: seen while the backend was developed" if args.seed == 0
+                                              else "not used in development")
     payload = {
         "machine": machine(),
         "pairs_per_task": n,
@@ -174,6 +190,8 @@ def main(argv=None) -> int:
     }
     lines = [
         "# Correspondence benchmark (synthetic crops)",
+        "",
+        f"Seed {args.seed} ({role}; render seeds base + i + {SEED_STRIDE} x {args.seed}); commit `{commit()}`.",
         "",
         f"Machine: {payload['machine']}; {n} pairs per task; backend `{payload['backend_id']}`.",
         "",
@@ -200,10 +218,9 @@ def main(argv=None) -> int:
         lines.append(f"| {k} | {cross['same-category'][k]:.2f} | {cross['cross-category'][k]:.2f} |")
     lines += ["", "Synthetic flat-shaded parts on textured backgrounds: a test of the method's geometry, not a",
               "stand-in for real egocentric crops (where DIFT features are the paper's choice)."]
-    from support.common import provenance
-
-    payload = {**provenance(None, "fixed per pair in the script (render seeds 1000+i, 7000+i, 9000+i ...)"), **payload}
-    path = write_results("correspondence", payload, "\n".join(lines))
+    payload = {**provenance(args.seed, f"render seeds base + i + {SEED_STRIDE} * seed (bases 1000, 2000, 7000, "
+                                       "8000, 9000, 9500)"), "role": role, **payload}
+    path = write_results(args.name, payload, "\n".join(lines))
     print("\n".join(lines))
     print(f"wrote {path}")
     return 0

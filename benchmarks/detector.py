@@ -11,8 +11,10 @@ For every clip (``abc_memory.synth.clips``; its ``detections.jsonl`` is ground t
 Baselines in the same run: ``before_hand_rest`` (``use_hand_rest=False``: the detector before the
 hand-rest onset and reference-frame object, i.e. object-motion onset and moved-object hull) and
 ``baseline_per_frame`` (``use_motion=False``: texture saliency per frame only).
-Writes ``benchmarks/results/detector.json`` and ``.md``. Run:
-``python benchmarks/detector.py [--clips DIR] [--per-category 1] [--seed 0]``.
+Seed 1 (the default) is held out: the detector's defaults were chosen on clips of seed 0, which
+``--seed 0 --name detector_seed0`` measures beside it. Writes ``benchmarks/results/<name>.json``
+and ``.md``. Run:
+``python benchmarks/detector.py [--clips DIR] [--per-category 2] [--seed 1] [--name detector]``.
 """
 
 from __future__ import annotations
@@ -79,8 +81,11 @@ def score_clip(gt: dict, det: dict) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--clips", type=Path, default=None, help="existing clips root (else generated)")
-    ap.add_argument("--per-category", type=int, default=1)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--per-category", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=1,
+                    help="clips of this seed; 1 (default): held out, the headline; 0: the seed the defaults were "
+                         "chosen on")
+    ap.add_argument("--name", default="detector", help="results file name (OUT/NAME.json and .md)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
 
@@ -90,11 +95,10 @@ def main(argv: list[str] | None = None) -> int:
 
     root = args.clips
     if root is None:
-        from abc_memory.synth.clips import generate_clips
+        from support.common import cached_clips
 
-        root = ROOT / "benchmarks" / "work" / "detector" / f"clips-seed{args.seed}-n{args.per_category}"
-        if not any(root.rglob("gt.json")):
-            generate_clips(root, CATEGORIES, args.per_category, args.seed)
+        # rendered once per generator version (a changed generator renders them again)
+        root = cached_clips("detector", CATEGORIES, args.per_category, args.seed)
     clip_dirs = sorted(p.parent for p in root.rglob("gt.json"))
     variants = {
         "builtin": BuiltinDetectorConfig(),
@@ -138,13 +142,19 @@ def main(argv: list[str] | None = None) -> int:
             "s_per_frame": round(float(np.median([r["s_per_frame"] for r in rs])), 4),
         }
     args.out.mkdir(parents=True, exist_ok=True)
-    from support.common import provenance
+    from support.common import commit, provenance
 
-    (args.out / "detector.json").write_text(json.dumps({**provenance(args.seed), "summary": summary, "clips": rows}, indent=2))
+    role = "held out" if args.seed == 1 else ("tuning: the defaults were chosen on it" if args.seed == 0 else "other")
+    if args.clips is not None:
+        role = f"clips from {args.clips}"
+    (args.out / f"{args.name}.json").write_text(
+        json.dumps({**provenance(args.seed), "role": role, "summary": summary, "clips": rows}, indent=2))
     lines = [
         "# Built-in detector on synthetic clips",
         "",
-        f"{len(clip_dirs)} clips from `{root}`; ground truth = each clip's `detections.jsonl`.",
+        f"Seed {args.seed} ({role}); commit `{commit()}`.",
+        "",
+        f"{len(clip_dirs)} clips from `{root.name}`; ground truth = each clip's `detections.jsonl`.",
         "",
         "| variant | hand IoU | side acc | contact-state acc | onset within 8 frames | onset within 2 frames "
         "| median onset error | no onset | object IoU in contact | object IoU before contact | s/frame |",
@@ -166,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         f"| {r['object_iou']:.2f} | {r['object_iou_rest']:.2f} |"
         for r in rows
     ]
-    (args.out / "detector.md").write_text("\n".join(lines) + "\n")
+    (args.out / f"{args.name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines[:8]))
     return 0
 
