@@ -64,7 +64,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/retrieval.py
 	$(BIN)/python benchmarks/store.py
 	$(BIN)/python benchmarks/synth.py
-	$(BIN)/python benchmarks/encoders.py
+	$(BIN)/python benchmarks/encoders.py --seed 1
+	$(BIN)/python benchmarks/encoders.py --seed 0 --name encoders_seed0
 	$(BIN)/python benchmarks/correspondence.py --seed 1
 	$(BIN)/python benchmarks/correspondence.py --seed 0 --name correspondence_seed0
 	$(BIN)/python benchmarks/detector.py --seed 1

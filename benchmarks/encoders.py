@@ -4,7 +4,9 @@ Speed: crops/s of ``get_encoder("default")`` on random-size crops, against the c
 resizing the same crops to 64x64 in the same run (``ratio``: how many resizes one encode costs).
 Quality: top-1 shape retrieval across colours on drawn objects (disc / bar / mug-with-handle),
 against raw 16x16 thumbnails as the baseline descriptor.
-Writes ``benchmarks/results/encoders.json`` and ``.md``. Run: ``python benchmarks/encoders.py``.
+Seed 1 (the default) is the headline; seed 0 holds the crops and shapes the encoder was developed
+on (``--seed 0 --name encoders_seed0``). Writes ``benchmarks/results/<name>.json`` and ``.md``. Run:
+``python benchmarks/encoders.py [--seed 1] [--name encoders]``.
 """
 
 from __future__ import annotations
@@ -29,8 +31,13 @@ def main(argv: list[str] | None = None) -> int:
     from abc_memory.synth.shapes import shape_crop
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seed", type=int, default=0, help="seed of the crops and the drawn objects (default 0)")
+    ap.add_argument("--seed", type=int, default=1,
+                    help="seed of the crops and the drawn objects; 1 (default): held out, 0: the encoder's "
+                         "development seed")
+    ap.add_argument("--name", default="encoders", help="results file name (benchmarks/results/NAME.json)")
     args = ap.parse_args(argv)
+    if args.seed < 0:
+        ap.error(f"--seed must be >= 0, got {args.seed}")
     enc = get_encoder("default")
     rng = np.random.default_rng(args.seed)
     crops = [
@@ -53,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         for ci, c in enumerate(colours):
             for r in range(3):
                 img = shape_crop(
-                    k, c, size=(int(rng.integers(70, 130)), int(rng.integers(90, 160))), seed=100 * ci + r
+                    k, c, size=(int(rng.integers(70, 130)), int(rng.integers(90, 160))), seed=10_000 * args.seed + 100 * ci + r
                 )
                 (gallery if ci < 3 else queries).append(img)
                 (labels if ci < 3 else qlabels).append(k)
@@ -90,8 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         f"Shape retrieval across unseen colours (top-1, {len(queries)} queries): default "
         f"{result['shape_top1_default']:.3f} vs 16x16 thumbnail baseline {result['shape_top1_thumbnail_baseline']:.3f}.",
     ]
-    md += ["", f"Seed {args.seed}, commit `{result['commit'][:12]}`."]
-    write_results("encoders", result, "\n".join(md))
+    role = "held out" if args.seed == 1 else ("development seed" if args.seed == 0 else "other")
+    result["role"] = role
+    md += ["", f"Seed {args.seed} ({role}), commit `{result['commit'][:12]}`."]
+    write_results(args.name, result, "\n".join(md))
     print(json.dumps(result, indent=2))
     return 0
 
