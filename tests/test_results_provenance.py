@@ -1,0 +1,28 @@
+"""Every published benchmark figure can be traced: each results file names the commit it ran from and its seed."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+FILES = sorted(RESULTS.glob("*.json"))
+
+
+def test_there_are_results_files():
+    assert FILES, f"no results files in {RESULTS}"
+
+
+@pytest.mark.parametrize("path", FILES, ids=[p.name for p in FILES])
+def test_results_file_names_its_commit_and_seed(path):
+    data = json.loads(path.read_text())
+    assert isinstance(data, dict), f"{path.name}: not a JSON object"
+    assert re.fullmatch(r"[0-9a-f]{40}", str(data.get("commit", ""))), (
+        f"{path.name}: commit {data.get('commit')!r} is not a clean 40-hex commit (a '-dirty' run is not reproducible)"
+    )
+    assert "seed" in data, f"{path.name}: no seed"
+    if data["seed"] is None:  # a script that draws from several seeds says how
+        assert str(data.get("seeds", "")).strip(), f"{path.name}: seed is null and 'seeds' does not say how it draws"
