@@ -23,7 +23,8 @@ Writes ``benchmarks/results/extraction.json`` and ``.md``; clips go to
 clips of an older generator are never reused). Run:
 ``python benchmarks/extraction.py [--per-category 3] [--seed 0] [--sheets]``.
 ``--compare-builtin`` also builds with the built-in detector's defaults of the round before
-(``PREVIOUS_BUILTIN``), as ``builtin@previous``, in the same run.
+(``PREVIOUS_BUILTIN``), as ``builtin@previous``, and ``--compare-candidate`` with a change measured but
+not made a default (``CANDIDATE_BUILTIN``), as ``builtin@candidate``, in the same run.
 """
 
 from __future__ import annotations
@@ -62,6 +63,13 @@ PREVIOUS_BUILTIN: dict = {
     "detector": {"single_grasp_one_hand": False},
     "build": PREVIOUS_DEFAULTS,
 }
+# A change to the built-in detector measured but not made a default (``--compare-candidate``, on by default
+# while it holds a field: the row ``builtin@candidate``, same run): "the largest reach" as the largest local
+# maximum of the hand-mask change, not the largest change of any frame (the falling edge after a hand that
+# enters far into the view at once; then no reach is found and the clip falls back to the object's motion).
+# On tuning seed 0 it found 3 more grasps (yield 0.83 -> 0.92), all three with a wrong object box (the arm, or
+# the table next to the object), so hits per event stayed 22 of 36 and the hit rate per record fell.
+CANDIDATE_BUILTIN: dict = {"reach_top_of_peaks": True}
 # The skin step's defaults before the skin-like round, for the precomputed detectors (``--compare-gate``, on by
 # default: the rows ``<detector>@gate-off``, same run): the occlusion gate is a changed default.
 PREVIOUS_SKIN: dict = {"skin": {"occlusion_gate": False}}
@@ -135,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
                     default=bool(PREVIOUS_BUILTIN["detector"] or PREVIOUS_BUILTIN["build"]),
                     help="also build with the built-in detector and skin step of PREVIOUS_BUILTIN (reported as "
                          "builtin@previous); on by default while PREVIOUS_BUILTIN holds a changed default")
+    ap.add_argument("--compare-candidate", action=argparse.BooleanOptionalAction, default=bool(CANDIDATE_BUILTIN),
+                    help="also build with the built-in detector changed by CANDIDATE_BUILTIN (a change measured, "
+                         "not a default), reported as builtin@candidate")
     ap.add_argument("--compare-gate", action=argparse.BooleanOptionalAction, default=True,
                     help="also build jsonl/hoa with PREVIOUS_SKIN (the skin step without its occlusion gate), "
                          "reported as <detector>@gate-off")
@@ -173,6 +184,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.compare_builtin and "builtin" in args.detectors:
         bcfg, bbuild = previous_builtin(config)
         runs.append(("builtin@previous", "builtin", bbuild, bcfg))
+    if args.compare_candidate and "builtin" in args.detectors:
+        from dataclasses import replace as _replace
+
+        from abc_memory.detections.builtin_config import BuiltinDetectorConfig
+
+        runs.append(("builtin@candidate", "builtin", config, _replace(BuiltinDetectorConfig(), **CANDIDATE_BUILTIN)))
     labels = [label for label, _, _, _ in runs]
 
     per_det: dict[str, list[dict]] = defaultdict(list)
@@ -236,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
         "previous_defaults": PREVIOUS_DEFAULTS if args.compare_previous else None,
         "paper_config_hash": config_hash(paper_config(config)) if args.compare_paper else None,
         "previous_builtin": PREVIOUS_BUILTIN if args.compare_builtin else None,
+        "candidate_builtin": CANDIDATE_BUILTIN if args.compare_candidate else None,
         "previous_skin": PREVIOUS_SKIN if args.compare_gate else None,
         "generator": {"key": generator_key(), "skin_model": "two-layer melanin/haemoglobin reflectance "
                       "(abc_memory.synth.skin_optics), not the detectors' rule",
@@ -399,6 +417,10 @@ def render_md(r: dict) -> str:
               "model. Figures of this file are not comparable with those made on the generator before.",
               "- `builtin@previous`: the same clips built with the built-in detector's and the build's defaults "
               f"of the round before (`PREVIOUS_BUILTIN`: {json.dumps(PREVIOUS_BUILTIN)}), in the same run.",
+              "- `builtin@candidate`: the same clips built with a change to the built-in detector that was "
+              f"measured but not made a default (`CANDIDATE_BUILTIN`: {json.dumps(CANDIDATE_BUILTIN)}: the largest "
+              "reach is the largest local maximum of the hand-mask change, so a hand entering far into the view "
+              "at once no longer hides the reach), in the same run.",
               "- `<detector>@gate-off` rows: jsonl / hoa built without the skin step's occlusion gate "
               "(`PREVIOUS_SKIN`, `skin.occlusion_gate=false`: skin colour alone, the rule before this round), "
               "same run.",

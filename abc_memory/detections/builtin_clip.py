@@ -396,14 +396,13 @@ class ClipAnalysis:
         cands = [k for k in range(1, n) if not border[k] and not border[k - 1]]
         if not cands:
             return []
-        top = max(float(mean[k]) for k in cands)
+        maxima = [k for k in cands if mean[k] >= mean[k - 1] and (k + 1 == n or mean[k] >= mean[k + 1])]
+        # the largest reach: of the local maxima (the hand coming into view leaves a falling edge in the
+        # first frames after it, larger than the reach but no maximum of its own), or of every frame
+        top = max((float(mean[k]) for k in (maxima if cfg.reach_top_of_peaks else cands)), default=0.0)
         if top < cfg.min_reach_change:
             return []
-        peaks = [
-            k
-            for k in cands
-            if mean[k] >= cfg.reach_rel * top and mean[k] >= mean[k - 1] and (k + 1 == n or mean[k] >= mean[k + 1])
-        ]
+        peaks = [k for k in maxima if mean[k] >= cfg.reach_rel * top]
         span = max(1, int(cfg.rest_span))
         ahead = np.ones(n)  # change from frame k to frame k + span: the hand stays still from k on
         for k in range(n - span):

@@ -186,6 +186,13 @@ class BuiltinDetectorConfig:
     #: other local maxima of the change reaching this share of the largest are reaches too; they are
     #: tried, strongest first (at most ``max_reaches``), until one ends next to an object that was moved
     reach_rel: float = 0.7
+    #: True: "the largest" is the largest local maximum. Right after the hand comes into view its mask
+    #: changes the most, on a falling edge that is no reach (a hand that enters far into the view at once);
+    #: measured against it the real reach falls short of ``reach_rel`` and no reach is found (the clip falls
+    #: back to the object's motion). False (default): the largest change of any frame. Off until the object
+    #: found for those clips is right: on tuning seed 0 it gave 3 more grasps, each with a wrong object box
+    #: (benchmarks/extraction.py, row ``builtin@candidate``)
+    reach_top_of_peaks: bool = False
     max_reaches: int = 3
     #: the reaches are tried earliest first (``"first"``: a grasp comes before the object moves, and the
     #: hand's rest after it has moved the object also ends next to a moved object) or strongest first

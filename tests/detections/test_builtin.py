@@ -154,6 +154,18 @@ def test_rest_onset_is_where_the_hand_stops_after_its_reach():
     assert det._rest_onset(_hands_of(entering), entering, 120, 90) is None
 
 
+def test_reach_after_a_hand_that_enters_far_into_the_view():
+    # no hand, then a hand seen first well inside the view, moving 8 px / frame for two frames (its entry's
+    # falling edge), hovering, reaching at 5 px / frame and stopping at frame 16
+    xs = [None] * 4 + [30, 38, 46, 46, 46, 46, 46, 51, 56, 61, 66, 71] + [71] * 6
+    masks = _disc_masks([None if x is None else (x, 45) for x in xs])
+    hands = _hands_of(masks)
+    new = BuiltinDetector(BuiltinDetectorConfig(reach_top_of_peaks=True))._rest_onset(hands, masks, 120, 90)
+    assert new is not None and 15 <= new <= 17
+    # the default measures the reach against the entry's edge: the reach falls short and none is found
+    assert BuiltinDetector()._rest_onset(hands, masks, 120, 90) is None
+
+
 def test_rest_onset_off_uses_motion_rules():
     frames, _ = clip(n=24, move=True)
     a = BuiltinDetector(BuiltinDetectorConfig(use_hand_rest=False)).detect(frames)
