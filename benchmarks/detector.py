@@ -88,6 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default="detector", help="results file name (OUT/NAME.json and .md)")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
+    if args.seed < 0 or args.per_category < 1:
+        ap.error(f"--seed must be >= 0 and --per-category >= 1, got {args.seed} and {args.per_category}")
 
     from abc_memory.detections.builtin import BuiltinDetector, BuiltinDetectorConfig
     from abc_memory.detections.loaders import load_jsonl
