@@ -86,19 +86,43 @@ def _mask_at(mask: np.ndarray, x: float, y: float) -> bool:
     return 0 <= xi < w and 0 <= yi < h and bool(mask[yi, xi])
 
 
+def _distance_to(mask: np.ndarray, x: float, y: float) -> float | None:
+    """Distance (px) from (x, y) to the nearest pixel of ``mask`` (0 inside it; None: empty mask or off the frame)."""
+    import cv2
+
+    h, w = mask.shape[:2]
+    xi, yi = int(np.floor(x)), int(np.floor(y))
+    if not mask.any() or not (0 <= xi < w and 0 <= yi < h):
+        return None
+    return float(cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)[yi, xi])
+
+
 def score_records(records: list[dict], gt) -> dict:
-    """Hits of one clip's records against its ground truth (``load_clip_gt`` object)."""
+    """Hits of one clip's records against its ground truth (``load_clip_gt`` object), and per record where its
+    mean landed (``details``: the frames, the distance to the affordance mask, on the object or not)."""
     hits = all_in = pts_in = pts = 0
+    events = gt.meta.get("contact_events") or [{}]
+    details = []
     for r in records:
         mask = np.asarray(gt.affordance_mask(r["frame_clear"])).astype(bool)
         ox, oy = r["crop_box"][0], r["crop_box"][1]
         mx, my = r["contact_mean"]
-        hits += _mask_at(mask, mx + ox, my + oy)
+        hit = _mask_at(mask, mx + ox, my + oy)
+        hits += hit
         inside = [_mask_at(mask, x + ox, y + oy) for x, y in r["contact_points"]]
         all_in += all(inside)
         pts_in += sum(inside)
         pts += len(inside)
-    return {"records": len(records), "hits": hits, "all_points_in": all_in, "points_in": pts_in, "points": pts}
+        onset = min((e["start_frame"] for e in events if "start_frame" in e), default=None,
+                    key=lambda f: abs(f - r["frame_contact"]))
+        dist = _distance_to(mask, mx + ox, my + oy)
+        details.append({"frame_contact": int(r["frame_contact"]), "gt_onset": onset,
+                        "frame_clear": int(r["frame_clear"]), "mean_xy": [round(mx + ox, 1), round(my + oy, 1)],
+                        "hit": bool(hit), "px_to_affordance": None if dist is None else round(dist, 1),
+                        "on_object": _mask_at(np.asarray(gt.object_mask(r["frame_clear"])).astype(bool),
+                                              mx + ox, my + oy)})
+    return {"records": len(records), "hits": hits, "all_points_in": all_in, "points_in": pts_in, "points": pts,
+            "details": details}
 
 
 def plain_decode(path: Path) -> float:
@@ -230,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in res.timings.items():
                 stage_s[det][k].append(v)
             row = score_records(res.records, gt)
+            for dt in row["details"]:
+                dt["clip"] = f"{cat}/{spec.clip_dir.name}"
             per_det[det].append(row)
             per_det_cat[det][cat].append(row)
             for sub in subs:
@@ -276,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
                                                 sum(gt_events_cat[c] for c in keep))
             d["without_suspect_gt"]["categories"] = sorted(keep)
         d["rejects"] = dict(reasons[det].most_common())
+        d["records_detail"] = [dt for row in per_det[det] for dt in row["details"]]
         d["seconds_per_clip"] = round(statistics.mean(build_s[det]), 4)
         d["stage_seconds_per_clip"] = {k: round(statistics.mean(v), 4) for k, v in stage_s[det].items()}
         results["detectors"][det] = d
@@ -406,6 +433,17 @@ def render_md(r: dict) -> str:
     for det, d in r["detectors"].items():
         rej = ", ".join(f"{k} x{v}" for k, v in d["rejects"].items()) or "none"
         lines.append(f"- {det}: {rej}")
+    heads = [det for det in r["detectors"] if "@" not in det]
+    lines += ["", "## Where it loses", "",
+              "Every missed record of the headline rows: F_j against the ground-truth onset, F_c, how far the mean "
+              "lies from the affordance mask of F_c (px, full frame) and whether it is on the object at all. "
+              "All records are in the JSON (`records_detail`).", "",
+              "| detector | clip | F_j | onset | F_c | px to mask | on object |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for det in heads:
+        for dt in r["detectors"][det].get("records_detail", []):
+            if not dt["hit"]:
+                lines.append(f"| {det} | {dt['clip']} | {dt['frame_contact']} | {dt['gt_onset']} | {dt['frame_clear']} "
+                             f"| {dt['px_to_affordance']} | {'yes' if dt['on_object'] else 'no'} |")
     lines += ["", "## Notes", "",
               "- The generator's world is its own (abc_memory.synth.skin_optics, .materials, .look): skin tones "
               "from a two-layer melanin/haemoglobin reflectance model (ITA about +60 to -45) under a Planckian "
