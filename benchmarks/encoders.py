@@ -2,8 +2,9 @@
 
 Speed: crops/s of ``get_encoder("default")`` on random-size crops, against the cost of just
 resizing the same crops to 64x64 in the same run (``ratio``: how many resizes one encode costs).
-Quality: top-1 shape retrieval across colours on drawn objects (disc / bar / mug-with-handle),
-against raw 16x16 thumbnails as the baseline descriptor.
+Quality: top-1 shape retrieval across colours on drawn objects (disc / bar / mug-with-handle), and
+top-1 category retrieval of posed objects (random pose, scale, flip, colours, textured backgrounds),
+each against raw 16x16 thumbnails as the baseline descriptor.
 Seed 1 (the default) is the headline; seed 0 holds the crops and shapes the encoder was developed
 on (``--seed 0 --name encoders_seed0``). Writes ``benchmarks/results/<name>.json`` and ``.md``. Run:
 ``python benchmarks/encoders.py [--seed 1] [--name encoders]``.
@@ -76,6 +77,21 @@ def main(argv: list[str] | None = None) -> int:
         best = np.argmax(q @ g.T, axis=1)
         return float(np.mean([labels[b] == ql for b, ql in zip(best, qlabels)]))
 
+    # posed objects (the correspondence benchmark's mug / pan / knife / hammer: random pose, scale, flip, colours,
+    # textured backgrounds): category top-1 of 10 queries per category against 5 gallery crops per category
+    from runtime.correspondence.synthetic import CATEGORIES as POSED
+    from runtime.correspondence.synthetic import render_object
+
+    base = 10_000 * args.seed
+    pg = [render_object(c, seed=base + 5000 + 100 * ci + i).rgb for ci, c in enumerate(POSED) for i in range(5)]
+    pq = [render_object(c, seed=base + 6000 + 100 * ci + i).rgb for ci, c in enumerate(POSED) for i in range(10)]
+    pg_lab = [c for c in POSED for _ in range(5)]
+    pq_lab = [c for c in POSED for _ in range(10)]
+
+    def top1_posed(g, q):
+        best = np.argmax(q @ g.T, axis=1)
+        return float(np.mean([pg_lab[b] == lab for b, lab in zip(best, pq_lab)]))
+
     result = {
         "benchmark": "encoders", "commit": commit(), "seed": args.seed, "machine": machine(),
         "encoder_id": enc.id,
@@ -87,6 +103,10 @@ def main(argv: list[str] | None = None) -> int:
         "shape_top1_default": top1(enc.encode(gallery), enc.encode(queries)),
         "shape_top1_thumbnail_baseline": top1(thumb(gallery), thumb(queries)),
         "queries": len(queries),
+        "posed_category_top1_default": top1_posed(enc.encode(pg), enc.encode(pq)),
+        "posed_category_top1_thumbnail_baseline": top1_posed(thumb(pg), thumb(pq)),
+        "posed_queries": len(pq),
+        "posed_gallery": len(pg),
     }
     md = [
         "# Default encoder",
@@ -96,6 +116,11 @@ def main(argv: list[str] | None = None) -> int:
         "",
         f"Shape retrieval across unseen colours (top-1, {len(queries)} queries): default "
         f"{result['shape_top1_default']:.3f} vs 16x16 thumbnail baseline {result['shape_top1_thumbnail_baseline']:.3f}.",
+        "",
+        f"Category retrieval of posed objects (mug / pan / knife / hammer at random pose, scale, flip and colours on "
+        f"textured backgrounds; top-1 of {len(pq)} queries against {len(pg)} gallery crops): default "
+        f"{result['posed_category_top1_default']:.3f} vs 16x16 thumbnail baseline "
+        f"{result['posed_category_top1_thumbnail_baseline']:.3f} (chance 0.25).",
     ]
     role = "held out" if args.seed == 1 else ("development seed" if args.seed == 0 else "other")
     result["role"] = role
