@@ -71,8 +71,8 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/detector.py --seed 1
 	$(BIN)/python benchmarks/detector.py --seed 0 --name detector_seed0
 	$(BIN)/python benchmarks/extraction.py --compare-previous
-	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors jsonl hoa --compare-previous --name extraction_seed1
-	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 2 --detectors builtin --name extraction_seed1_builtin
+	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 6 --detectors jsonl hoa --compare-previous --name extraction_seed1
+	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 6 --detectors builtin --name extraction_seed1_builtin
 	$(BIN)/python benchmarks/affordance.py --seed 1
 	$(BIN)/python benchmarks/affordance.py --seed 0
 	$(BIN)/python benchmarks/affordance.py --seed 3  # more tuning seeds: the query's selection rule

@@ -48,7 +48,15 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(HERE / "results"), help="results folder")
     ap.add_argument("--quick", action="store_true", help="a smoke run: 1 clip, 2 scenes per category")
     ap.add_argument("--reuse", action="store_true", help="reuse the memory and scenes in --work if present")
+    ap.add_argument("--markdown-only", type=Path, default=None, metavar="JSON",
+                    help="only write the Markdown of an existing results JSON again (a change of presentation; "
+                         "the figures and their commit stay those of the JSON)")
     args = ap.parse_args(argv)
+    if args.markdown_only is not None:
+        md = args.markdown_only.with_suffix(".md")
+        md.write_text(markdown(json.loads(args.markdown_only.read_text())))
+        print(f"wrote {md}")
+        return 0
     if args.quick:
         args.clips, args.scenes = 1, 2
 
@@ -206,6 +214,8 @@ def main(argv=None) -> int:
 
 
 def markdown(r: dict) -> str:
+    from support.common import ci_text
+
     f = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     rows = [
         "# Affordance benchmark (synthetic data, weight-free defaults)",
@@ -239,6 +249,13 @@ def markdown(r: dict) -> str:
         rows.append(f"| {label} | {f(d['seen']['sr'])} | {f(d['seen']['nss'])} | {f(d['seen']['dtm'])} | "
                     f"{f(d['unseen']['sr'])} | {f(d['unseen']['nss'])} | {f(d['unseen']['dtm'])} | "
                     f"{f(d['overall']['sr'])} |")
+    ci = lambda d, g: ci_text(d[g]["sr"], d[g].get("n"))  # noqa: E731
+    cen = r["floors"]["box_centre"]
+    rows += ["", f"95% intervals (Wilson, over images) of the headline SR: seen {ci(r, 'seen')} "
+             f"(n = {r['seen'].get('n')}), unseen {ci(r, 'unseen')} (n = {r['unseen'].get('n')}); box centre: seen "
+             f"{ci(cen, 'seen')}, unseen {ci(cen, 'unseen')}. Rows of the same run score the same images, so "
+             "their differences are less noisy than these intervals suggest, but a gap of one or two images "
+             "(0.02-0.05) is within the noise of the scene sample."]
     rows += ["", f"Default selection among the k memories: `{r.get('default_selection', 'similarity')}` "
              "(`QueryConfig.selection`: `consensus` answers with the mapped point the other memories' points, "
              "weighted by their similarity, support most; `similarity`, the paper's, with the memory of the "

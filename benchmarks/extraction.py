@@ -38,7 +38,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
-from support.common import generator_key
+from support.common import generator_key, wilson
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -145,6 +145,9 @@ def summarise(rows: list[dict], gt_events: int) -> dict:
         "records": rec,
         "gt_events": gt_events,
         "hit_rate": round(hits / rec, 4) if rec else 0.0,
+        "hits": hits,
+        # 95 % Wilson interval of the hit rate over the records (support.common.wilson)
+        "hit_rate_ci95": [round(v, 4) for v in wilson(hits, rec)] if rec else None,
         "points_in_mask": round(all_in / rec, 4) if rec else 0.0,
         "point_fraction": round(pin / pts, 4) if pts else 0.0,
         "yield": round(rec / gt_events, 4) if gt_events else 0.0,
@@ -379,6 +382,14 @@ def write_sheets(sheets: dict, folder: Path) -> None:
             save_png(folder / f"{cat}.png", contact_sheet(tiles, cols=6, title=f"{cat} (jsonl detections)"))
 
 
+def _ci(d: dict) -> str:
+    """``[lo, hi]`` of a summary's hit rate (recomputed from its records for files written before the field)."""
+    ci = d.get("hit_rate_ci95")
+    if ci is None and d.get("records"):
+        ci = wilson(int(round(d["hit_rate"] * d["records"])), d["records"])
+    return "-" if ci is None else f"[{ci[0]:.2f}, {ci[1]:.2f}]"
+
+
 def render_md(r: dict) -> str:
     lines = [
         "# Extraction benchmark",
@@ -386,12 +397,14 @@ def render_md(r: dict) -> str:
         f"{r['clips']} synthetic clips, {len(r['categories'])} categories ({', '.join(r['categories'])}), "
         f"{r['gt_events']} ground-truth contact events, seed {r['seed']}, encoder `{r['encoder_id']}`.",
         "",
-        "| detector | records | hit_rate | points_in_mask | point_fraction | yield | s/clip |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| detector | records | hit_rate | hit_rate 95% CI | points_in_mask | point_fraction | yield | s/clip |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for det, d in r["detectors"].items():
-        lines.append(f"| {det} | {d['records']} | {d['hit_rate']:.3f} | {d['points_in_mask']:.3f} | "
+        lines.append(f"| {det} | {d['records']} | {d['hit_rate']:.3f} | {_ci(d)} | {d['points_in_mask']:.3f} | "
                      f"{d['point_fraction']:.3f} | {d['yield']:.3f} | {d['seconds_per_clip']:.3f} |")
+    lines += ["", "The 95% interval (Wilson) of a hit rate is over its records: on samples of this size, two rows "
+              "whose intervals overlap widely are not told apart by this run."]
     g = r.get("generator") or {}
     subs = sorted({k for d in r["detectors"].values() for k in d.get("by_subset", {})},
                   key=lambda k: (k != "skin_like", k != "not_skin_like", k))
@@ -400,13 +413,13 @@ def render_md(r: dict) -> str:
         lines += ["", f"Skin-like clips: {g.get('skin_like_clips')} of {r['clips']} (a skin-coloured table, held "
                   f"part, sleeve or distractor; `part:` rows count a clip once per skin-like part). Skin tones "
                   f"of this run: ITA {rng_ita[0]:.0f}° to {rng_ita[1]:.0f}°.", "",
-                  "| detector | " + " | ".join(f"{k} (hit_rate / yield, n)" for k in subs) + " |",
+                  "| detector | " + " | ".join(f"{k} (hit_rate [95% CI] / yield, n)" for k in subs) + " |",
                   "| --- |" + " --- |" * len(subs)]
         for det, d in r["detectors"].items():
             cells = []
             for k in subs:
                 c = d.get("by_subset", {}).get(k)
-                cells.append(f"{c['hit_rate']:.3f} / {c['yield']:.3f}, {c['gt_events']}" if c else "-")
+                cells.append(f"{c['hit_rate']:.3f} {_ci(c)} / {c['yield']:.3f}, {c['gt_events']}" if c else "-")
             lines.append(f"| {det} | " + " | ".join(cells) + " |")
     sus = [(det, d["without_suspect_gt"]) for det, d in r["detectors"].items() if "without_suspect_gt" in d]
     if sus:

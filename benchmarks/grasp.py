@@ -89,7 +89,15 @@ def main(argv=None) -> int:
     ap.add_argument("--name", default="grasp")
     ap.add_argument("--videos", type=int, default=0, help="record a video of the first scene of N categories")
     ap.add_argument("--workers", type=int, default=2, help="worker processes (scenes run in parallel)")
+    ap.add_argument("--markdown-only", type=Path, default=None, metavar="JSON",
+                    help="only write the Markdown of an existing results JSON again (a change of presentation; "
+                         "the figures and their commit stay those of the JSON)")
     args = ap.parse_args(argv)
+    if args.markdown_only is not None:
+        md = args.markdown_only.with_suffix(".md")
+        md.write_text(markdown(json.loads(args.markdown_only.read_text())))
+        print(f"wrote {md}")
+        return 0
 
     from rich.console import Console
 
@@ -273,6 +281,19 @@ _ORACLE_LABELS = {
 }
 
 
+def _lift_intervals(r: dict) -> str:
+    """95 % Wilson intervals of the query's lift success (over scenes: every category has the same number)."""
+    from support.common import ci_text
+
+    q = r["query"]
+    cats = list(q["lift_success"]["per_category"])
+    n_seen = r["scenes_per_category"] * sum(c in r["seen_categories"] for c in cats)
+    n = {"overall": q["scenes"], "seen": n_seen, "unseen": q["scenes"] - n_seen}
+    parts = [f"{g} {ci_text(q['lift_success'][g], n[g])} (n = {n[g]})" for g in ("overall", "seen", "unseen")]
+    return ("95% intervals (Wilson, over scenes) of the query's lift success: " + ", ".join(parts) + ". A gap "
+            "of a few scenes between rows of the same run is within the noise of the scene sample.")
+
+
 def markdown(r: dict) -> str:
     q, b, lat = r["query"], r["ground_truth_baseline"], r["latency_s"]
 
@@ -299,6 +320,8 @@ def markdown(r: dict) -> str:
         f"| affordance hit, seen | {f(q['affordance_hit']['seen'])} | {f(b['affordance_hit']['seen'])} | >= 0.70 |",
         f"| affordance hit, unseen | {f(q['affordance_hit']['unseen'])} | {f(b['affordance_hit']['unseen'])} | >= 0.50 |",
         f"| no feasible grasp (scenes) | {q['no_grasp']} | {b['no_grasp']} | |",
+        "",
+        _lift_intervals(r),
         "",
         "Query: memory built with the built-in detector, object points from the query box only. Beside it, "
         "labelled, the rows with ORACLE inputs (same scenes, same run):",

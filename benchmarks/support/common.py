@@ -49,6 +49,29 @@ def provenance(seed, seeds: str | None = None) -> dict:
     return out
 
 
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float] | None:
+    """Wilson score interval of a rate of ``k`` successes in ``n`` trials (95 % for z = 1.96); None if n = 0.
+
+    Headline rates here come from 20-100 trials: a reader needs the interval to tell a gap to a goal, or
+    between two rows, from the noise of the sample."""
+    if n <= 0:
+        return None
+    if not 0 <= k <= n:
+        raise ValueError(f"need 0 <= k <= n, got k={k}, n={n}")
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return max(0.0, float(centre - half)), min(1.0, float(centre + half))
+
+
+def ci_text(rate: float | None, n: int | None, digits: int = 2) -> str:
+    """``[lo, hi]`` of a rate measured on ``n`` trials (the count is the rate times n, rounded), or ``-``."""
+    if rate is None or not n:
+        return "-"
+    lo, hi = wilson(int(round(rate * n)), int(n))
+    return f"[{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
 def pct(values, q) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q)) if len(values) else float("nan")
 
