@@ -53,6 +53,8 @@ def main(argv=None) -> int:
                          "the figures and their commit stay those of the JSON)")
     args = ap.parse_args(argv)
     if args.markdown_only is not None:
+        if not args.markdown_only.is_file():
+            ap.error(f"--markdown-only: no results file at {args.markdown_only}")
         md = args.markdown_only.with_suffix(".md")
         md.write_text(markdown(json.loads(args.markdown_only.read_text())))
         print(f"wrote {md}")
