@@ -68,7 +68,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/encoders.py --seed 0 --name encoders_seed0
 	$(BIN)/python benchmarks/correspondence.py --seed 1
 	$(BIN)/python benchmarks/correspondence.py --seed 0 --name correspondence_seed0
-	$(BIN)/python benchmarks/detector.py --seed 1
+	$(BIN)/python benchmarks/detector.py --seed 1 --per-category 6  # held out: the 72 clips of extraction seed 1
 	$(BIN)/python benchmarks/detector.py --seed 0 --name detector_seed0
 	$(BIN)/python benchmarks/extraction.py --compare-previous
 	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 6 --detectors jsonl hoa --compare-previous --name extraction_seed1
