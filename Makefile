@@ -9,7 +9,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all lint demo bench clean lock wheel-smoke browser-deps
+.PHONY: install test test-all lint demo bench bench-status clean lock wheel-smoke browser-deps
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -83,6 +83,10 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/api_load.py
 	$(BIN)/python benchmarks/flows.py
 	$(BIN)/python benchmarks/long_recording.py
+
+# Which results files still describe the code (the commit each names against HEAD; comment-only edits aside)
+bench-status:
+	$(PYTHON) tools/bench_status.py
 
 clean:
 	rm -rf $(VENV) demo_out benchmarks/work .pytest_cache .ruff_cache dist build
