@@ -61,7 +61,7 @@ demo: $(STAMP)
 # the affordance benchmark also tunes on seeds 3 and 4);
 # each results file records its commit and seed. Hours on 2 cores.
 bench: $(STAMP)
-	$(BIN)/python benchmarks/retrieval.py
+	$(BIN)/python benchmarks/retrieval.py --sizes 100000,1000000  # the README headlines 1M (the default sizes are a quick check)
 	$(BIN)/python benchmarks/store.py
 	$(BIN)/python benchmarks/synth.py
 	$(BIN)/python benchmarks/encoders.py --seed 1
