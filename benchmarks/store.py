@@ -6,7 +6,8 @@ small PNG crop each, 10 categories, a sources row and a reject row with each com
 all. Then SQL over the result, each in a fresh store handle (cold: open + bind + run) and repeated on it
 (warm): a group-by over the light columns, and a full scan that touches every embedding.
 
-Backends: ``journal-local`` (the baseline), ``delta-local``, ``delta-s3`` (a moto S3 server this script
+Backends: ``journal-local`` (the baseline) and ``delta-local``, interleaved commit by commit and SQL run
+by SQL run (a shared machine's load falls on both), then ``delta-s3`` (a moto S3 server this script
 starts on loopback; skipped with --no-s3). The S3 row pays an HTTP round trip per object, so it measures
 the client and a local server, not a network.
 
@@ -78,46 +79,63 @@ def batches(n: int, batch: int, seed: int):
               "events": m + 1, "rejected": 1, "config_hash": "c", "pipeline_version": "p"}]
 
 
-def bench(backend: str, root, n: int, batch: int, seed: int, reps: int) -> dict:
-    fmt = "journal" if backend.startswith("journal") else "delta"
-    cfg = StoreConfig(table_format=fmt, ann_index="exact")
+def bench(backends: list[tuple[str, object]], n: int, batch: int, seed: int, reps: int) -> list[dict]:
+    """One row per ``(name, root)`` of ``backends``, measured interleaved: every commit and every SQL run goes
+    to each backend in turn (the order alternating), so a load that comes and goes on a shared machine falls
+    on all of them alike rather than on whichever ran while it lasted."""
     work = list(batches(n, batch, seed))  # records made before the clock starts
-    store = MemoryStore.create(root, encoder_id="bench", embedding_dim=DIM, config=cfg)
-    commit_s = []
-    t0 = time.perf_counter()
-    for recs, rej, src in work:
-        t = time.perf_counter()
-        store.append(recs, rejects=rej, sources=src)
-        commit_s.append(time.perf_counter() - t)
-    total = time.perf_counter() - t0
-    row = {"backend": backend, "records": n, "batch": batch, "commits": len(work),
-           "append_records_per_s": round(n / total, 1), "append_s": round(total, 2),
-           "commit_p50_ms": round(pct(commit_s, 50) * 1e3, 1), "commit_p95_ms": round(pct(commit_s, 95) * 1e3, 1),
-           "last_commit_ms": round(commit_s[-1] * 1e3, 1)}
-    # a second writer process's view: re-appending the last batch adds nothing (ids merged)
-    t = time.perf_counter()
-    again = MemoryStore.open(root, readonly=False, config=cfg).append(work[-1][0])
-    row["reappend_ms"] = round((time.perf_counter() - t) * 1e3, 1)
-    assert again.added == 0, again
-    for name, q in QUERIES.items():
-        cold = []
-        warm = []
-        for _ in range(reps):
+    cfgs = {name: StoreConfig(table_format="journal" if name.startswith("journal") else "delta", ann_index="exact")
+            for name, _ in backends}
+    roots = dict(backends)
+    stores = {name: MemoryStore.create(root, encoder_id="bench", embedding_dim=DIM, config=cfgs[name])
+              for name, root in backends}
+
+    def turns(i: int) -> list[str]:
+        names = [name for name, _ in backends]
+        return names if i % 2 == 0 else names[::-1]
+
+    commit_s: dict[str, list[float]] = {name: [] for name in roots}
+    for i, (recs, rej, src) in enumerate(work):
+        for name in turns(i):
             t = time.perf_counter()
-            s = MemoryStore.open(root, config=cfg)
-            got = s.sql(q)
-            cold.append(time.perf_counter() - t)
-            for _ in range(3):
+            stores[name].append(recs, rejects=rej, sources=src)
+            commit_s[name].append(time.perf_counter() - t)
+    rows = {}
+    for name in roots:
+        total = sum(commit_s[name])
+        rows[name] = {"backend": name, "records": n, "batch": batch, "commits": len(work),
+                      "append_records_per_s": round(n / total, 1), "append_s": round(total, 2),
+                      "commit_p50_ms": round(pct(commit_s[name], 50) * 1e3, 1),
+                      "commit_p95_ms": round(pct(commit_s[name], 95) * 1e3, 1),
+                      "last_commit_ms": round(commit_s[name][-1] * 1e3, 1)}
+        # a second writer process's view: re-appending the last batch adds nothing (ids merged)
+        t = time.perf_counter()
+        again = MemoryStore.open(roots[name], readonly=False, config=cfgs[name]).append(work[-1][0])
+        rows[name]["reappend_ms"] = round((time.perf_counter() - t) * 1e3, 1)
+        assert again.added == 0, again
+    for qname, q in QUERIES.items():
+        cold: dict[str, list[float]] = {name: [] for name in roots}
+        warm: dict[str, list[float]] = {name: [] for name in roots}
+        got = {}
+        for rep in range(reps):
+            for name in turns(rep):
                 t = time.perf_counter()
-                s.sql(q)
-                warm.append(time.perf_counter() - t)
-        row[f"sql_{name}_cold_ms"] = round(pct(cold, 50) * 1e3, 1)
-        row[f"sql_{name}_warm_ms"] = round(pct(warm, 50) * 1e3, 1)
-        row[f"sql_{name}_rows"] = got.num_rows
-    s = MemoryStore.open(root, config=cfg)
-    assert s.count() == n, (backend, s.count())
-    row["data_files"] = len(s.all_part_files())
-    return row
+                s = MemoryStore.open(roots[name], config=cfgs[name])
+                got[name] = s.sql(q)
+                cold[name].append(time.perf_counter() - t)
+                for _ in range(3):
+                    t = time.perf_counter()
+                    s.sql(q)
+                    warm[name].append(time.perf_counter() - t)
+        for name in roots:
+            rows[name][f"sql_{qname}_cold_ms"] = round(pct(cold[name], 50) * 1e3, 1)
+            rows[name][f"sql_{qname}_warm_ms"] = round(pct(warm[name], 50) * 1e3, 1)
+            rows[name][f"sql_{qname}_rows"] = got[name].num_rows
+    for name in roots:
+        s = MemoryStore.open(roots[name], config=cfgs[name])
+        assert s.count() == n, (name, s.count())
+        rows[name]["data_files"] = len(s.all_part_files())
+    return [rows[name] for name, _ in backends]
 
 
 def main() -> int:
@@ -134,14 +152,17 @@ def main() -> int:
     rows = []
     proc = None
     try:
-        backends = [("journal-local", base / "journal"), ("delta-local", base / "delta")]
+        # the goal's two local backends interleaved; the S3 row (no goal, slow) after them
+        groups = [[("journal-local", base / "journal"), ("delta-local", base / "delta")]]
         if not args.no_s3:
             proc, _ = start_s3()
-            backends.append(("delta-s3", f"s3://robo-abc-bench/{uuid.uuid4().hex[:8]}/store"))
-        for name, root in backends:
-            print(f"{name}: {args.records} records in commits of {args.batch} ...", flush=True)
-            rows.append(bench(name, root, args.records, args.batch, args.seed, args.reps))
-            print(f"  {rows[-1]}", flush=True)
+            groups.append([("delta-s3", f"s3://robo-abc-bench/{uuid.uuid4().hex[:8]}/store")])
+        for group in groups:
+            print(f"{' + '.join(name for name, _ in group)}: {args.records} records in commits of {args.batch} "
+                  "...", flush=True)
+            rows += bench(group, args.records, args.batch, args.seed, args.reps)
+            for r in rows[-len(group):]:
+                print(f"  {r}", flush=True)
     finally:
         if proc is not None:
             proc.kill()
@@ -161,7 +182,9 @@ def main() -> int:
           f"{args.records} records of 512-d embeddings + 16x16 PNG crops in commits of {args.batch} (one video "
           "each, with a sources and a reject row), 10 categories. SQL: fresh store handle each cold run "
           "(open + bind views + query); warm = the same handle again. Ratios are time against journal-local "
-          "(> 1: slower). The S3 server is moto on loopback: client cost, no network.", "",
+          "(> 1: slower). The two local backends run interleaved (each commit and each SQL run to both in turn, "
+          "alternating which goes first): a passing load falls on both. records/s is over the time in "
+          "append calls. The S3 server is moto on loopback: client cost, no network.", "",
           "| backend | records/s | commit p50 ms | p95 ms | last commit ms | re-append ms | files "
           + "".join(f"| {q} cold ms | warm ms " for q in QUERIES) + "| append x journal |",
           "|---" * (7 + 2 * len(QUERIES) + 1) + "|"]
