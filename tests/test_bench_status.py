@@ -38,3 +38,11 @@ def test_every_results_file_names_an_existing_script():
     for path in sorted((ROOT / "benchmarks" / "results").glob("*.json")):
         script = bench_status.script_of(path, json.loads(path.read_text()))
         assert (ROOT / script).is_file(), f"{path.name}: no script {script}"
+
+
+def test_sql_comments_do_not_count_but_a_changed_view_does():
+    a = "-- old words\nCREATE VIEW v AS SELECT 1;  -- a note\n"
+    b = "-- new words\n-- and more\n\nCREATE VIEW v AS SELECT 1;\n"
+    assert bench_status._same_code("views.sql", a, b)
+    assert not bench_status._same_code("views.sql", a, "CREATE VIEW v AS SELECT 2;\n")
+    assert not bench_status._same_code("data.json", "{}", "{}\n")  # other files: any edit counts

@@ -3,9 +3,9 @@
 Every ``benchmarks/results/*.json`` records the commit it ran from. A figure is *current* while nothing the
 benchmark runs has changed since: the package code (``abc_memory``, ``runtime``, ``flows``, ``robo_abc``),
 the shared benchmark helpers and the benchmark's own script. Edits that leave a Python file's syntax tree
-unchanged once docstrings are dropped (comments, docstrings, formatting) do not count; any other change
-does, even one meant to keep behaviour (a refactor behind a switch that is off), since only a rerun shows
-that it did.
+unchanged once docstrings are dropped (comments, docstrings, formatting), and edits to a SQL file's ``--``
+comments, do not count; any other change does, even one meant to keep behaviour (a refactor behind a switch
+that is off), since only a rerun shows that it did.
 
     python tools/bench_status.py            # a Markdown table, one row per results file
     python tools/bench_status.py --stale    # ... and exit 1 when any file is stale
@@ -56,6 +56,21 @@ def _tree(src: str) -> str | None:
     return ast.dump(tree, include_attributes=False)
 
 
+def _sql_code(src: str) -> str:
+    """SQL without its ``--`` comments and blank lines (a view's text is its code; its comments are not)."""
+    lines = (line.split("--", 1)[0].rstrip() for line in src.splitlines())
+    return "\n".join(line for line in lines if line)
+
+
+def _same_code(name: str, old: str, new: str) -> bool:
+    """Whether two versions of file ``name`` differ only in comments, docstrings or layout."""
+    if name.endswith(".py"):
+        return _tree(old) is not None and _tree(old) == _tree(new)
+    if name.endswith(".sql"):
+        return _sql_code(old) == _sql_code(new)
+    return False
+
+
 def _show(commit: str, name: str) -> str | None:
     try:
         return git("show", f"{commit}:{name}")
@@ -68,10 +83,9 @@ def code_changes(commit: str, paths: list[str], head: str = "HEAD") -> list[str]
     names = [n for n in git("diff", "--name-only", commit, head, "--", *paths).splitlines() if n]
     changed = []
     for name in names:
-        if name.endswith(".py"):
-            old, new = _show(commit, name), _show(head, name)
-            if old is not None and new is not None and _tree(old) is not None and _tree(old) == _tree(new):
-                continue
+        old, new = _show(commit, name), _show(head, name)
+        if old is not None and new is not None and _same_code(name, old, new):
+            continue
         changed.append(name)
     return changed
 
