@@ -115,6 +115,10 @@ def main(argv: list[str] | None = None) -> int:
     files = sorted(args.results.glob("*.json"))
     if not files:
         ap.error(f"no results files in {args.results}")
+    try:
+        git("rev-parse", "HEAD")
+    except (OSError, subprocess.CalledProcessError):
+        ap.error(f"{ROOT} is not a git checkout with history (or git is missing): the commits cannot be compared")
     rows = [status(p) for p in files]
     if args.json:
         print(json.dumps(rows, indent=2))
