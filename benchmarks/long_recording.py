@@ -22,7 +22,8 @@ The baseline builds each clip of the pool on its own from its own MP4 (what
 ``benchmarks/extraction.py`` does), weighted by how often the recording shows it.
 
 Writes ``benchmarks/results/long_recording.json`` and ``.md``; recordings go to
-``benchmarks/work/long_recording/`` (git-ignored). Run:
+``benchmarks/work/long_recording/seed<S>-g<generator key>/`` (git-ignored; composed again when the
+generator changes). Run:
 ``python benchmarks/long_recording.py [--seed 1] [--quick]``.
 """
 
@@ -38,7 +39,7 @@ from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-from support.common import WORK, commit, machine, write_results  # noqa: E402
+from support.common import WORK, commit, generator_key, machine, write_results  # noqa: E402
 
 CATEGORIES = ["bottle", "bowl", "cup", "drawer", "door_handle", "fork", "knife", "scissors", "mug", "pan",
               "wine_glass", "spatula"]
@@ -251,7 +252,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.quick:
         args.minutes, args.hd_minutes, args.builtin_minutes, args.name = [1, 2], 0.0, [1], args.name + "_quick"
-    work = WORK / "long_recording" / f"seed{args.seed}"
+    # keyed by the generator's source, as every clip cache here: recordings and their pool composed by an
+    # older generator are never reused (a results file once mixed them)
+    work = WORK / "long_recording" / f"seed{args.seed}-g{generator_key()}"
     work.mkdir(parents=True, exist_ok=True)
     jobs = []  # (minutes, every, size, detectors)
     for every in args.every:
