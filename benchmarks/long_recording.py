@@ -96,6 +96,27 @@ def measured(args: list[str]) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def repeated(args: list[str], runs: int, store: Path | None = None) -> dict:
+    """:func:`measured` ``runs`` times (a fresh ``store`` each time): the last run's JSON with the median
+    seconds and peak RSS, and every run's figures beside them. Builds are deterministic, so every run
+    writes the same records; only time and memory vary."""
+    import shutil
+    import statistics
+
+    outs = []
+    for _ in range(max(1, int(runs))):
+        if store is not None and store.exists():
+            shutil.rmtree(store)
+        outs.append(measured(args))
+    out = dict(outs[-1])
+    out["runs"] = len(outs)
+    out["seconds_runs"] = [round(o["seconds"], 3) for o in outs]
+    out["peak_rss_mb_runs"] = [o["peak_rss_mb"] for o in outs]
+    out["seconds"] = statistics.median(o["seconds"] for o in outs)
+    out["peak_rss_mb"] = round(statistics.median(o["peak_rss_mb"] for o in outs), 1)
+    return out
+
+
 # ------------------------------------------------------------------------------------------- scoring
 def score_store(store_root: Path, rec: Path) -> dict:
     from abc_memory.store import MemoryStore
@@ -237,6 +258,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--builtin-minutes", type=float, nargs="*", default=[1, 10],
                     help="recordings (grasp every 30 s) also built with the built-in detector")
     ap.add_argument("--per-category", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="runs of each decode and each HOA / JSON Lines build (median reported, every run kept): "
+                         "the peak RSS of one build varies by some 20 MB from run to run; the built-in detector's "
+                         "builds (minutes each) run once")
     ap.add_argument("--quick", action="store_true", help="1 and 2 minutes only, no HD (a smoke run)")
     ap.add_argument("--name", default="long_recording")
     ap.add_argument("--render", action="store_true",
@@ -271,19 +296,15 @@ def main(argv: list[str] | None = None) -> int:
         rec = make_recording(work, minutes, every, size, args.seed, args.per_category)
         meta = json.loads((rec / "recording.json").read_text())
         video = rec / meta["files"]["mp4"]
-        dec = measured(["decode", "--video", str(video)])
+        dec = repeated(["decode", "--video", str(video)], args.repeats)
         for det in dets:
             store = rec / f"store-{det}"
-            if store.exists():
-                import shutil
-
-                shutil.rmtree(store)
             detections = {"hoa": rec / "hand-objects", "jsonl": rec / "detections", "builtin": None}[det]
             cmd = ["build", "--video", str(video), "--detector", det, "--annotations",
                    str(rec / "EPIC_100_train.csv"), "--store", str(store)]
             if detections is not None:
                 cmd += ["--detections", str(detections)]
-            b = measured(cmd)
+            b = repeated(cmd, 1 if det == "builtin" else args.repeats, store)
             q = score_store(store, rec)
             base = per_clip_baseline(rec, det, baselines.setdefault(("cache", det), {})) if size is None else None
             cut = cut_clip_baseline(rec, video, det) if det != "builtin" else None
@@ -291,7 +312,9 @@ def main(argv: list[str] | None = None) -> int:
                    "frames": meta["frames"], "grasps": meta["grasps"], "detector": det,
                    "events": b["events"], "records": b["accepted"], "peak_rss_mb": b["peak_rss_mb"],
                    "seconds": round(b["seconds"], 2), "frames_decoded": b["frames_decoded"],
+                   "runs": b["runs"], "peak_rss_mb_runs": b["peak_rss_mb_runs"], "seconds_runs": b["seconds_runs"],
                    "decode_all_seconds": round(dec["seconds"], 2), "decode_all_peak_rss_mb": dec["peak_rss_mb"],
+                   "decode_all_seconds_runs": dec["seconds_runs"],
                    "time_ratio": round(b["seconds"] / dec["seconds"], 3),
                    "hit_rate": q["hit_rate"], "yield": q["yield"],
                    "cut_clip_hit_rate": cut["hit_rate"] if cut else None,
@@ -358,8 +381,10 @@ def render_md(r: dict) -> str:
              f"Synthetic recordings of {len(r['categories'])} categories ({r['clips_per_category']} clips each, "
              f"reused), seed {r['seed']}, commit `{r['commit'][:12]}`, encoder `{r['encoder']}` (weight-free); "
              f"{r['machine']['cpus']} CPUs. Each build and each plain decode ran in its own process; peak RSS is "
-             "that whole process. Per-event labels from the EPIC-format action CSV (`--nouns all`).", "",
-             "| minutes | grasp every | size | detector | frames | grasps | records | peak RSS MB | build s | "
+             "that whole process. Per-event labels from the EPIC-format action CSV (`--nouns all`). Each decode "
+             f"and each HOA / JSON Lines build ran {max(x.get('runs', 1) for x in r['rows'])} times: the median "
+             "is given, the lowest and highest peak RSS beside it; the built-in detector's builds ran once.", "",
+             "| minutes | grasp every | size | detector | frames | grasps | records | peak RSS MB (runs) | build s | "
              "decode-all s | ratio | frames decoded | hit rate | yield | cut clips: hit / yield | "
              "own MP4s: hit / yield |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
@@ -367,9 +392,13 @@ def render_md(r: dict) -> str:
     def pair(a, b) -> str:
         return "—" if a is None else f"{a:.3f} / {b:.3f}"
 
+    def rss(x) -> str:
+        runs = x.get("peak_rss_mb_runs") or [x["peak_rss_mb"]]
+        return f"{x['peak_rss_mb']:.0f}" + (f" ({min(runs):.0f}-{max(runs):.0f})" if len(runs) > 1 else "")
+
     for x in r["rows"]:
         lines.append(f"| {x['minutes']:g} | {x['grasp_every_s']:g} s | {x['width']}x{x['height']} | {x['detector']} | "
-                     f"{x['frames']} | {x['grasps']} | {x['records']} | {x['peak_rss_mb']:.0f} | {x['seconds']:.1f} | "
+                     f"{x['frames']} | {x['grasps']} | {x['records']} | {rss(x)} | {x['seconds']:.1f} | "
                      f"{x['decode_all_seconds']:.1f} | {x['time_ratio']:.3f} | {x['frames_decoded']} | "
                      f"{x['hit_rate']:.3f} | {x['yield']:.3f} | {pair(x['cut_clip_hit_rate'], x['cut_clip_yield'])} | "
                      f"{pair(x['own_mp4_hit_rate'], x['own_mp4_yield'])} |")
@@ -405,9 +434,11 @@ def render_md(r: dict) -> str:
               "The recording's MP4 is an mp4v encode of the clips' JPEG frames (two lossy steps), so it scores "
               "below the own MP4s: that gap is the composer's, not the pipeline's.",
               "- The built-in detector's rows have no cut-clip baseline (its spans are not the clips).",
-              "- Peak RSS is flat in length once warm: the first events and the first two commits of a build "
-              "take one-time steps (OpenCV and allocator buffers, DuckDB and Arrow start-up), which a 1-minute "
-              "recording with one or two grasps does not all reach."]
+              "- Peak RSS grows little with length once warm: the first events and the first two commits of a "
+              "build take one-time steps (OpenCV and allocator buffers, DuckDB and Arrow start-up), which a "
+              "1-minute recording with one or two grasps does not all reach. The peak of one 30-minute build "
+              "varies by about 20 MB between identical runs (278-297 MB in three runs at d336cc8), as much as "
+              "the margin of the 1.2 ratio goal: hence the repeats and the median."]
     return "\n".join(lines) + "\n"
 
 
