@@ -89,6 +89,7 @@ def object_mask(kind: str, call: dict, gt_object: np.ndarray, config) -> np.ndar
         if x2 - x1 < 4 or y2 - y1 < 4:
             return np.ones((y2 - y1, x2 - x1), bool)
         m = np.zeros(call["clear"].shape[:2], np.uint8)
+        cv2.setRNGSeed(0)  # GrabCut's k-means start draws from OpenCV's generator: the same each record
         bg, fg = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
         cv2.grabCut(call["clear"], m, (x1, y1, x2 - x1, y2 - y1), bg, fg, 3, cv2.GC_INIT_WITH_RECT)
         return ((m == cv2.GC_FGD) | (m == cv2.GC_PR_FGD))[y1:y2, x1:x2]
