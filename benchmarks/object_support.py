@@ -3,7 +3,8 @@
 The post-processing (``abc_memory.contact.postprocess``) keeps the mapped contact
 points that land on the object and snaps their mean onto it; "the object" is a
 colour model of the object box of F_c against a ring around it (``object_support``).
-This benchmark builds synthetic clips with the built-in detector, records what
+This benchmark builds synthetic clips with the built-in detector (``--detector``: or
+the clips' JSON Lines / HOA detections), records what
 each event's post-processing was given (the mapped points, F_c, the object box),
 and replays that step with other object masks in the same run:
 
@@ -119,6 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--per-category", type=int, default=9)
     ap.add_argument("--categories", nargs="+", default=CATEGORIES)
     ap.add_argument("--work", type=Path, default=ROOT / "benchmarks" / "work" / "extraction")
+    ap.add_argument("--detector", default="builtin", choices=("builtin", "jsonl", "hoa"),
+                    help="detections of the build (jsonl / hoa: the clips' own files, the renderer's boxes with noise)")
     ap.add_argument("--name", default="object_support")
     args = ap.parse_args(argv)
 
@@ -145,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     for i, spec in enumerate(specs):
         calls: list = []
         with recording_postprocess(calls):
-            res = build_clip(spec, spec.gt_category(), detector="builtin", encoder=encoder, config=config)
+            res = build_clip(spec, spec.gt_category(), detector=args.detector, encoder=encoder, config=config)
         gt = load_clip_gt(spec.clip_dir)
         gt_events += len(gt.meta.get("contact_events") or [])
         # a record is the call whose mean it holds (rejected events made calls too)
@@ -181,12 +184,13 @@ def main(argv: list[str] | None = None) -> int:
                 "mask_iou_mean": round(float(np.mean(ious[k])), 4) if ious.get(k) else None,
                 "ms_per_record": round(1000 * seconds[k] / max(1, records), 2)} for k in MASKS}
     out = {"benchmark": "object_support", "commit": commit(), "seed": args.seed, **provenance(args.seed),
+           "detector": args.detector,
            "machine": machine(), "clips": len(specs), "per_category": args.per_category,
            "categories": args.categories, "gt_events": gt_events, "records": records, "built_hits": built_hits,
            "generator": generator_key(), "rows": rows, "seconds_total": round(time.perf_counter() - t0, 1)}
     lines = [f"# Object mask in F_c: the extraction's hit rate with other masks (seed {args.seed})", "",
              f"{len(specs)} synthetic clips ({args.per_category} per category, seed {args.seed}), built with the "
-             f"built-in detector at commit `{out['commit'][:12]}`: {records} records of {gt_events} ground-truth "
+             f"`{args.detector}` detections at commit `{out['commit'][:12]}`: {records} records of {gt_events} ground-truth "
              f"events, {built_hits} hits. Each record's post-processing replayed with another object mask (same "
              "mapped points, F_c and box).", "",
              "| object mask | hits | hit rate | 95% CI | mask IoU in the box | ms / record |",
