@@ -75,6 +75,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 6 --detectors builtin --name extraction_seed1_builtin
 	$(BIN)/python benchmarks/object_support.py  # where the built-in hit rate is lost: the object's mask in F_c (ORACLE row)
 	$(BIN)/python benchmarks/object_support.py --seed 1 --per-category 6 --name object_support_seed1  # the same on the held-out clips
+	$(BIN)/python benchmarks/object_support.py --detector jsonl --name object_support_jsonl  # with the clips' own boxes
 	$(BIN)/python benchmarks/affordance.py --seed 1 --scenes 10  # held out: twice the scenes of a tuning seed
 	$(BIN)/python benchmarks/affordance.py --seed 0
 	$(BIN)/python benchmarks/affordance.py --seed 3  # more tuning seeds: the query's selection rule
