@@ -8,6 +8,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from datetime import UTC, datetime
 
 import numpy as np
@@ -49,6 +50,10 @@ def test_versions_as_of_and_history(tmp_path):
     a = random_records(5, dim=DIM, categories=["cup"], seed=1)
     store.append(a)
     mid = datetime.now(UTC)
+    # deltalake resolves a time to a version at a coarser grain than datetime.now: once, on a fresh-clone CI
+    # run, `as_of=mid` read the commit made right after `mid` (12 records, not 5). 50 ms apart, the two
+    # commits are told apart whatever that grain (milliseconds, file times)
+    time.sleep(0.05)
     store.append(random_records(7, dim=DIM, categories=["knife"], seed=2))
     assert store.version == v0 + 2
     old = MemoryStore.open(tmp_path / "s", as_of=v0 + 1)
