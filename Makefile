@@ -87,7 +87,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/flows.py
 	$(BIN)/python benchmarks/long_recording.py
 
-# Which results files still describe the code (the commit each names against HEAD; comment-only edits aside)
+# Which results files still describe the code (the commit each names against HEAD, over the files each benchmark reaches; comment-only edits aside)
 bench-status:
 	$(PYTHON) tools/bench_status.py
 

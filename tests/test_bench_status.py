@@ -46,3 +46,41 @@ def test_sql_comments_do_not_count_but_a_changed_view_does():
     assert bench_status._same_code("views.sql", a, b)
     assert not bench_status._same_code("views.sql", a, "CREATE VIEW v AS SELECT 2;\n")
     assert not bench_status._same_code("data.json", "{}", "{}\n")  # other files: any edit counts
+
+
+def _write(root: Path, rel: str, text: str = "") -> None:
+    path = root / rel
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+
+
+def test_reachable_follows_imports_strings_and_data_files(tmp_path):
+    _write(tmp_path, "benchmarks/b.py", "import sys\n\ndef main():\n    from abc_memory.x import f\n"
+                                        "    code = 'import runtime.q\\nrun()\\n'\n"
+                                        "    cmd = [sys.executable, '-m', 'robo_abc']\n")
+    _write(tmp_path, "abc_memory/__init__.py")
+    _write(tmp_path, "abc_memory/x.py", "from .y import g\nSTAGE = 'flows.cfg:Config'\n")
+    _write(tmp_path, "abc_memory/y.py")
+    _write(tmp_path, "abc_memory/views.sql", "SELECT 1;")
+    _write(tmp_path, "abc_memory/unused.py")
+    _write(tmp_path, "abc_memory/sub/__init__.py")
+    _write(tmp_path, "abc_memory/sub/data.json", "{}")
+    _write(tmp_path, "runtime/__init__.py")
+    _write(tmp_path, "runtime/q.py")
+    _write(tmp_path, "flows/__init__.py")
+    _write(tmp_path, "flows/cfg.py")
+    _write(tmp_path, "robo_abc/__init__.py")
+    _write(tmp_path, "robo_abc/__main__.py", "from robo_abc.cli import main\n")
+    _write(tmp_path, "robo_abc/cli.py")
+    got = bench_status.reachable("benchmarks/b.py", root=tmp_path)
+    assert {"abc_memory/x.py", "abc_memory/y.py", "abc_memory/__init__.py", "abc_memory/views.sql",
+            "runtime/q.py", "flows/cfg.py", "robo_abc/__main__.py", "robo_abc/cli.py"} <= got
+    assert "abc_memory/unused.py" not in got
+    assert "abc_memory/sub/data.json" not in got  # another package's data: only when that package is reached
+
+
+def test_the_store_benchmark_does_not_run_the_contact_extraction():
+    store = bench_status.reachable("benchmarks/store.py")
+    assert "abc_memory/store/delta_store.py" in store
+    assert "abc_memory/contact/postprocess.py" not in store
+    assert "abc_memory/contact/postprocess.py" in bench_status.reachable("benchmarks/extraction.py")

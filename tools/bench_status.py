@@ -1,8 +1,11 @@
 """Which published benchmark results still describe the code: each results file against the commit it names.
 
 Every ``benchmarks/results/*.json`` records the commit it ran from. A figure is *current* while nothing the
-benchmark runs has changed since: the package code (``abc_memory``, ``runtime``, ``flows``, ``robo_abc``),
-the shared benchmark helpers and the benchmark's own script. Edits that leave a Python file's syntax tree
+benchmark runs has changed since: the benchmark's own script and every project file it can reach
+(:func:`reachable`: the modules of ``abc_memory``, ``runtime``, ``flows``, ``robo_abc`` and
+``benchmarks/support`` it imports, at any depth, anywhere in a function body too; those named in strings, as
+``"module:Class"`` registries and ``python -m`` / ``-c`` subprocesses do; the data files beside them). A
+change to the grasp executor leaves the retrieval figures current; ``--whole`` counts every package file. Edits that leave a Python file's syntax tree
 unchanged once docstrings are dropped (comments, docstrings, formatting), and edits to a SQL file's ``--``
 comments, do not count; any other change does, even one meant to keep behaviour (a refactor behind a switch
 that is off), since only a rerun shows that it did.
@@ -26,8 +29,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
-#: what every benchmark runs besides its own script
+#: the project's code a benchmark may run besides its own script (``--whole``: all of it counts)
 SHARED = ["abc_memory", "runtime", "flows", "robo_abc", "benchmarks/support"]
+#: top-level import names -> their folder (``support`` and the scripts: benchmarks put ``benchmarks`` on sys.path)
+PACKAGES = {"abc_memory": "abc_memory", "runtime": "runtime", "flows": "flows", "robo_abc": "robo_abc",
+            "support": "benchmarks/support"}
 
 
 def git(*args: str) -> str:
@@ -90,7 +96,95 @@ def code_changes(commit: str, paths: list[str], head: str = "HEAD") -> list[str]
     return changed
 
 
-def status(path: Path) -> dict:
+def _module_file(name: str, root: Path = ROOT) -> Path | None:
+    """The file of dotted module ``name`` in the project (a package's ``__init__.py``), or None."""
+    parts = name.split(".")
+    if parts[0] in PACKAGES:
+        base = root / PACKAGES[parts[0]]
+    elif len(parts) == 1 and (root / "benchmarks" / f"{parts[0]}.py").is_file():
+        return root / "benchmarks" / f"{parts[0]}.py"  # a benchmark importing another one
+    else:
+        return None
+    target = base.joinpath(*parts[1:])
+    for cand in (target.with_suffix(".py"), target / "__init__.py"):
+        if cand.is_file():
+            return cand
+    return None
+
+
+def _names_in(tree: ast.AST, package: str) -> set[str]:
+    """Module names ``tree`` may load: its imports (relative ones resolved against ``package``) and project
+    module names in its strings (registries, ``-m`` targets, code passed to ``python -c``)."""
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                pkg = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(pkg + ([base] if base else []))
+            names.add(base)
+            names.update(f"{base}.{a.name}" for a in node.names)  # ``from pkg import module``
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+            text = node.value
+            if "import " in text and "\n" in text.strip():
+                try:
+                    names |= _names_in(ast.parse(text), "")
+                except SyntaxError:
+                    pass
+            head = text.split(":", 1)[0].strip()  # "module:Class" registries
+            words = [f"{head}.__main__"] if re.fullmatch(r"[A-Za-z_]\w*", head) else []  # ``-m robo_abc``
+            words += re.findall(r"\b[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+", text)  # dotted names anywhere
+            names.update(w for w in words if w.split(".")[0] in PACKAGES)
+    return names
+
+
+def reachable(script: str, root: Path = ROOT) -> set[str]:
+    """Repo-relative project files that ``script`` can run: modules it imports at any depth (with their
+    packages' ``__init__.py``), and the data files in their folders."""
+    seen: set[Path] = set()
+    todo = [root / script]
+    while todo:
+        path = todo.pop()
+        if path in seen or not path.is_file():
+            continue
+        seen.add(path)
+        parts = list(path.relative_to(root).with_suffix("").parts)
+        if parts[0] == "benchmarks":  # benchmarks/support/x.py is module support.x
+            parts = parts[1:]
+        package = ".".join(parts[:-1])  # what a relative import in this file is relative to
+        try:
+            tree = ast.parse(path.read_text())
+        except SyntaxError:
+            continue
+        for name in _names_in(tree, package):
+            bits = name.split(".")
+            for k in range(1, len(bits) + 1):  # importing a.b.c runs a/__init__ and a/b/__init__ first
+                f = _module_file(".".join(bits[:k]), root)
+                if f is not None:
+                    todo.append(f)
+    files = {p.relative_to(root).as_posix() for p in seen}
+    for p in list(seen):  # what a module reads beside it (SQL views, JSON schemas, the browser's page)
+        if not (p.parent / "__init__.py").is_file():
+            continue  # a benchmark script's folder: its data is its own (results, work)
+        for data in p.parent.rglob("*"):
+            if data.is_file() and data.suffix not in (".py", ".pyc") and _data_of(data, p.parent):
+                files.add(data.relative_to(root).as_posix())
+    return files
+
+
+def _data_of(data: Path, folder: Path) -> bool:
+    """Whether ``data`` belongs to ``folder``'s modules: no package folder between them."""
+    for parent in data.parents:
+        if parent == folder:
+            return "__pycache__" not in data.parts
+        if (parent / "__init__.py").is_file():
+            return False
+    return False
+
+
+def status(path: Path, whole: bool = False) -> dict:
     data = json.loads(path.read_text())
     commit = str(data.get("commit", ""))
     row = {"file": path.name, "commit": commit[:8], "seed": data.get("seed"), "script": script_of(path, data)}
@@ -100,7 +194,8 @@ def status(path: Path) -> dict:
         git("cat-file", "-e", f"{commit}^{{commit}}")
     except subprocess.CalledProcessError:
         return {**row, "state": "commit not in this history", "changed": []}
-    changed = code_changes(commit, SHARED + [row["script"]])
+    paths = SHARED + [row["script"]] if whole else sorted(reachable(row["script"]) | {row["script"]})
+    changed = code_changes(commit, paths)
     # the script alone: its figures may stand (a change of presentation) but only a rerun says so
     state = "current" if not changed else ("stale (script)" if changed == [row["script"]] else "stale (code)")
     return {**row, "state": state, "changed": changed}
@@ -111,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--results", type=Path, default=RESULTS, help="results folder (default benchmarks/results)")
     ap.add_argument("--stale", action="store_true", help="exit 1 when any results file is not current")
     ap.add_argument("--json", action="store_true", help="print JSON rather than Markdown")
+    ap.add_argument("--whole", action="store_true",
+                    help="count a change to any package file, not only to those the benchmark reaches")
     args = ap.parse_args(argv)
     files = sorted(args.results.glob("*.json"))
     if not files:
@@ -119,12 +216,14 @@ def main(argv: list[str] | None = None) -> int:
         git("rev-parse", "HEAD")
     except (OSError, subprocess.CalledProcessError):
         ap.error(f"{ROOT} is not a git checkout with history (or git is missing): the commits cannot be compared")
-    rows = [status(p) for p in files]
+    rows = [status(p, args.whole) for p in files]
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
         head = git("rev-parse", "--short=8", "HEAD").strip()
-        print(f"Results against HEAD {head} (code: {', '.join(SHARED)} and each benchmark's script)\n")
+        scope = (f"{', '.join(SHARED)} and each benchmark's script" if args.whole
+                 else "each benchmark's script and the project files it reaches")
+        print(f"Results against HEAD {head} (code: {scope})\n")
         print("| results | commit | seed | state | code changed since |")
         print("| --- | --- | --- | --- | --- |")
         for r in rows:
