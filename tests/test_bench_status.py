@@ -84,3 +84,33 @@ def test_the_store_benchmark_does_not_run_the_contact_extraction():
     assert "abc_memory/store/delta_store.py" in store
     assert "abc_memory/contact/postprocess.py" not in store
     assert "abc_memory/contact/postprocess.py" in bench_status.reachable("benchmarks/extraction.py")
+
+
+def test_a_results_file_that_records_its_loaded_code_is_checked_against_that_only(tmp_path):
+    _write(tmp_path, "benchmarks/b.py", "def main():\n    from abc_memory.x import f\n    from abc_memory.y import g\n")
+    _write(tmp_path, "benchmarks/w.py", "import subprocess\nfrom abc_memory.x import f\n")
+    for rel in ("abc_memory/__init__.py", "abc_memory/x.py", "abc_memory/y.py"):
+        _write(tmp_path, rel)
+    _write(tmp_path, "abc_memory/views.sql", "SELECT 1;")
+    loaded = {"loaded_code": ["abc_memory/__init__.py", "abc_memory/x.py", "benchmarks/b.py"]}
+    got = bench_status.code_of("benchmarks/b.py", loaded, root=tmp_path)
+    assert got == {"abc_memory/__init__.py", "abc_memory/x.py", "abc_memory/views.sql", "benchmarks/b.py"}
+    # no record: all it reaches; a script with subprocesses: its record misses their imports, so the same
+    assert "abc_memory/y.py" in bench_status.code_of("benchmarks/b.py", {}, root=tmp_path)
+    assert bench_status.code_of("benchmarks/w.py", loaded, root=tmp_path) == bench_status.reachable(
+        "benchmarks/w.py", root=tmp_path) | {"benchmarks/w.py"}
+
+
+def test_write_results_records_the_loaded_project_code():
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        from support.common import loaded_code
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    import abc_memory.boxes  # noqa: F401
+
+    files = loaded_code()
+    assert "abc_memory/boxes.py" in files and "benchmarks/support/common.py" in files
+    assert not any(f.startswith(("tests/", ".venv/")) for f in files)

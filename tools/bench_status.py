@@ -1,14 +1,15 @@
 """Which published benchmark results still describe the code: each results file against the commit it names.
 
 Every ``benchmarks/results/*.json`` records the commit it ran from. A figure is *current* while nothing the
-benchmark runs has changed since: the benchmark's own script and every project file it can reach
-(:func:`reachable`: the modules of ``abc_memory``, ``runtime``, ``flows``, ``robo_abc`` and
+benchmark runs has changed since: the project files its run loaded, where the results file records
+them (``loaded_code``, see :func:`code_of`), else the benchmark's own script and every project file it can
+reach (:func:`reachable`: the modules of ``abc_memory``, ``runtime``, ``flows``, ``robo_abc`` and
 ``benchmarks/support`` it imports, at any depth, anywhere in a function body too; those named in strings, as
-``"module:Class"`` registries and ``python -m`` / ``-c`` subprocesses do; the data files beside them). A
-change to the grasp executor leaves the retrieval figures current; ``--whole`` counts every package file. Edits that leave a Python file's syntax tree
-unchanged once docstrings are dropped (comments, docstrings, formatting), and edits to a SQL file's ``--``
-comments, do not count; any other change does, even one meant to keep behaviour (a refactor behind a switch
-that is off), since only a rerun shows that it did.
+``"module:Class"`` registries and ``python -m`` / ``-c`` subprocesses do; the data files beside them). So a
+change to the grasp executor leaves the retrieval figures current; ``--whole`` counts every package file.
+Edits that leave a Python file's syntax tree unchanged once docstrings are dropped (comments, docstrings,
+formatting), and edits to a SQL file's ``--`` comments, do not count; any other change does, even one meant
+to keep behaviour (a refactor behind a switch that is off), since only a rerun shows that it did.
 
     python tools/bench_status.py            # a Markdown table, one row per results file
     python tools/bench_status.py --stale    # ... and exit 1 when any file is stale
@@ -184,6 +185,23 @@ def _data_of(data: Path, folder: Path) -> bool:
     return False
 
 
+def code_of(script: str, data: dict, root: Path = ROOT) -> set[str]:
+    """The files whose change makes a results file stale: those its run loaded (``loaded_code``, recorded
+    by ``write_results``) with the data files beside them, else (an older file, or a script that runs
+    project code in subprocesses, whose imports the file does not record) all that ``script`` reaches."""
+    loaded = data.get("loaded_code")
+    source = (root / script).read_text() if (root / script).is_file() else ""
+    if not isinstance(loaded, list) or "subprocess" in source:
+        return reachable(script, root) | {script}
+    files = {str(f) for f in loaded} | {script}
+    for name in list(files):
+        folder = (root / name).parent
+        if (folder / "__init__.py").is_file():
+            files |= {d.relative_to(root).as_posix() for d in folder.rglob("*")
+                      if d.is_file() and d.suffix not in (".py", ".pyc") and _data_of(d, folder)}
+    return files
+
+
 def status(path: Path, whole: bool = False) -> dict:
     data = json.loads(path.read_text())
     commit = str(data.get("commit", ""))
@@ -194,7 +212,7 @@ def status(path: Path, whole: bool = False) -> dict:
         git("cat-file", "-e", f"{commit}^{{commit}}")
     except subprocess.CalledProcessError:
         return {**row, "state": "commit not in this history", "changed": []}
-    paths = SHARED + [row["script"]] if whole else sorted(reachable(row["script"]) | {row["script"]})
+    paths = SHARED + [row["script"]] if whole else sorted(code_of(row["script"], data))
     changed = code_changes(commit, paths)
     # the script alone: its figures may stand (a change of presentation) but only a rerun says so
     state = "current" if not changed else ("stale (script)" if changed == [row["script"]] else "stale (code)")
