@@ -59,33 +59,33 @@ demo: $(STAMP)
 
 # Every benchmark with the settings the README headlines (tuning seed 0, held-out seed 1 where there is one;
 # the affordance benchmark also tunes on seeds 3 and 4);
-# each results file records its commit and seed. Hours on 2 cores.
+# each results file records its commit, its seed and the project code its run loaded (tools/bench_run.py). Hours on 2 cores.
 bench: $(STAMP)
-	$(BIN)/python benchmarks/retrieval.py --sizes 100000,1000000  # the README headlines 1M (the default sizes are a quick check)
-	$(BIN)/python benchmarks/store.py
-	$(BIN)/python benchmarks/synth.py
-	$(BIN)/python benchmarks/encoders.py --seed 1
-	$(BIN)/python benchmarks/encoders.py --seed 0 --name encoders_seed0
-	$(BIN)/python benchmarks/correspondence.py --seed 1
-	$(BIN)/python benchmarks/correspondence.py --seed 0 --name correspondence_seed0
-	$(BIN)/python benchmarks/detector.py --seed 1 --per-category 6  # held out: the 72 clips of extraction seed 1
-	$(BIN)/python benchmarks/detector.py --seed 0 --name detector_seed0
-	$(BIN)/python benchmarks/extraction.py --compare-previous
-	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 6 --detectors jsonl hoa --compare-previous --name extraction_seed1
-	$(BIN)/python benchmarks/extraction.py --seed 1 --per-category 6 --detectors builtin --name extraction_seed1_builtin
-	$(BIN)/python benchmarks/object_support.py  # where the built-in hit rate is lost: the object's mask in F_c (ORACLE row)
-	$(BIN)/python benchmarks/object_support.py --seed 1 --per-category 6 --name object_support_seed1  # the same on the held-out clips
-	$(BIN)/python benchmarks/object_support.py --detector jsonl --name object_support_jsonl  # with the clips' own boxes
-	$(BIN)/python benchmarks/affordance.py --seed 1 --scenes 10  # held out: twice the scenes of a tuning seed
-	$(BIN)/python benchmarks/affordance.py --seed 0
-	$(BIN)/python benchmarks/affordance.py --seed 3  # more tuning seeds: the query's selection rule
-	$(BIN)/python benchmarks/affordance.py --seed 4
-	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 1
-	$(BIN)/python benchmarks/grasp.py --clips-per-category 3 --seed 0 --name grasp_seed0
-	$(BIN)/python benchmarks/dift_cache.py
-	$(BIN)/python benchmarks/api_load.py
-	$(BIN)/python benchmarks/flows.py
-	$(BIN)/python benchmarks/long_recording.py
+	$(BIN)/python tools/bench_run.py benchmarks/retrieval.py --sizes 100000,1000000  # the README headlines 1M (the default sizes are a quick check)
+	$(BIN)/python tools/bench_run.py benchmarks/store.py
+	$(BIN)/python tools/bench_run.py benchmarks/synth.py
+	$(BIN)/python tools/bench_run.py benchmarks/encoders.py --seed 1
+	$(BIN)/python tools/bench_run.py benchmarks/encoders.py --seed 0 --name encoders_seed0
+	$(BIN)/python tools/bench_run.py benchmarks/correspondence.py --seed 1
+	$(BIN)/python tools/bench_run.py benchmarks/correspondence.py --seed 0 --name correspondence_seed0
+	$(BIN)/python tools/bench_run.py benchmarks/detector.py --seed 1 --per-category 6  # held out: the 72 clips of extraction seed 1
+	$(BIN)/python tools/bench_run.py benchmarks/detector.py --seed 0 --name detector_seed0
+	$(BIN)/python tools/bench_run.py benchmarks/extraction.py --compare-previous
+	$(BIN)/python tools/bench_run.py benchmarks/extraction.py --seed 1 --per-category 6 --detectors jsonl hoa --compare-previous --name extraction_seed1
+	$(BIN)/python tools/bench_run.py benchmarks/extraction.py --seed 1 --per-category 6 --detectors builtin --name extraction_seed1_builtin
+	$(BIN)/python tools/bench_run.py benchmarks/object_support.py  # where the built-in hit rate is lost: the object's mask in F_c (ORACLE row)
+	$(BIN)/python tools/bench_run.py benchmarks/object_support.py --seed 1 --per-category 6 --name object_support_seed1  # the same on the held-out clips
+	$(BIN)/python tools/bench_run.py benchmarks/object_support.py --detector jsonl --name object_support_jsonl  # with the clips' own boxes
+	$(BIN)/python tools/bench_run.py benchmarks/affordance.py --seed 1 --scenes 10  # held out: twice the scenes of a tuning seed
+	$(BIN)/python tools/bench_run.py benchmarks/affordance.py --seed 0
+	$(BIN)/python tools/bench_run.py benchmarks/affordance.py --seed 3  # more tuning seeds: the query's selection rule
+	$(BIN)/python tools/bench_run.py benchmarks/affordance.py --seed 4
+	$(BIN)/python tools/bench_run.py benchmarks/grasp.py --clips-per-category 3 --seed 1
+	$(BIN)/python tools/bench_run.py benchmarks/grasp.py --clips-per-category 3 --seed 0 --name grasp_seed0
+	$(BIN)/python tools/bench_run.py benchmarks/dift_cache.py
+	$(BIN)/python tools/bench_run.py benchmarks/api_load.py
+	$(BIN)/python tools/bench_run.py benchmarks/flows.py
+	$(BIN)/python tools/bench_run.py benchmarks/long_recording.py
 
 # Which results files still describe the code (the commit each names against HEAD, over the files each benchmark reaches; comment-only edits aside)
 bench-status:

@@ -101,16 +101,23 @@ def test_a_results_file_that_records_its_loaded_code_is_checked_against_that_onl
         "benchmarks/w.py", root=tmp_path) | {"benchmarks/w.py"}
 
 
-def test_write_results_records_the_loaded_project_code():
-    import sys
-
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        from support.common import loaded_code
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+def test_bench_run_records_the_loaded_code_in_the_files_its_script_writes(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_run", ROOT / "tools" / "bench_run.py")
+    bench_run = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench_run)
     import abc_memory.boxes  # noqa: F401
 
-    files = loaded_code()
-    assert "abc_memory/boxes.py" in files and "benchmarks/support/common.py" in files
-    assert not any(f.startswith(("tests/", ".venv/")) for f in files)
+    files = bench_run.loaded_code()
+    assert "abc_memory/boxes.py" in files
+    assert not any(f.startswith(("tests/", ".venv/", "tools/")) for f in files)
+    old, new = tmp_path / "old.json", tmp_path / "new.json"
+    old.write_text(json.dumps({"commit": "a"}))
+    import os
+    import time
+
+    os.utime(old, (time.time() - 60, time.time() - 60))
+    since = time.time()
+    new.write_text(json.dumps({"commit": "b", "seed": 1}))
+    assert bench_run.record(tmp_path, since, ["abc_memory/boxes.py"]) == [new]
+    assert json.loads(new.read_text())["loaded_code"] == ["abc_memory/boxes.py"]
+    assert "loaded_code" not in json.loads(old.read_text())

@@ -76,32 +76,9 @@ def pct(values, q) -> float:
     return float(np.percentile(np.asarray(values, dtype=float), q)) if len(values) else float("nan")
 
 
-def loaded_code() -> list[str]:
-    """Repo-relative Python files of this project that this process has imported (the benchmark's script
-    included): what ``tools/bench_status.py`` checks for changes, so a change to code the run never loaded
-    leaves its figures current."""
-    import sys
-
-    root = Path(__file__).resolve().parents[2]
-    files = [getattr(m, "__file__", None) for m in list(sys.modules.values())]
-    out = set()
-    for f in files:  # the script itself is module __main__
-        if not f:
-            continue
-        try:
-            rel = Path(f).resolve().relative_to(root)
-        except ValueError:
-            continue
-        if rel.suffix == ".py" and rel.parts[0] not in (".venv", "tests") and "work" not in rel.parts:
-            out.add(rel.as_posix())
-    return sorted(out)
-
-
 def write_results(name: str, payload, markdown: str) -> Path:
     if isinstance(payload, dict) and "commit" not in payload:
         payload = {**provenance(payload.get("seed")), **payload}
-    if isinstance(payload, dict) and "loaded_code" not in payload:
-        payload = {**payload, "loaded_code": loaded_code()}
     RESULTS.mkdir(parents=True, exist_ok=True)
     path = RESULTS / f"{name}.json"
     path.write_text(json.dumps(payload, indent=2, default=str) + "\n")

@@ -1,0 +1,81 @@
+"""Run one benchmark script and record in each results file it writes the project code its run loaded.
+
+    python tools/bench_run.py benchmarks/extraction.py --seed 1 ...
+
+The script runs as ``__main__`` with its own arguments, as ``python benchmarks/<script>.py`` would run it
+(its folder first on ``sys.path``). When it ends, each results file it wrote (``benchmarks/results/*.json``
+changed since it started) gets ``loaded_code``: the repo-relative Python files of this project the run
+imported (the script included). ``tools/bench_status.py`` then counts a results file
+stale only when one of those files (or a data file beside one) changed, so a change to code the run
+never loaded leaves its figures current. Run one wrapped benchmark at a time per checkout (two at once would
+stamp each other's files); a worktree per run is the safe way to run them side by side. A wrapper rather than
+a change to the benchmark helpers, which
+every results file depends on: the helpers stay as the published figures ran them.
+"""
+
+from __future__ import annotations
+
+import json
+import runpy
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def loaded_code(root: Path = ROOT) -> list[str]:
+    """Repo-relative Python files of this project among the modules this process has imported."""
+    out = set()
+    for module in list(sys.modules.values()):  # the script itself is module __main__
+        f = getattr(module, "__file__", None)
+        if not f:
+            continue
+        try:
+            rel = Path(f).resolve().relative_to(root)
+        except ValueError:
+            continue
+        if rel.suffix == ".py" and rel.parts[0] not in (".venv", "tests", "tools") and "work" not in rel.parts:
+            out.add(rel.as_posix())
+    return sorted(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__.strip())
+        return 0 if argv else 2
+    script = Path(argv[0]).resolve()
+    if not script.is_file() or script.parent != ROOT / "benchmarks":
+        print(f"bench_run: {argv[0]} is not a script in {ROOT / 'benchmarks'}", file=sys.stderr)
+        return 2
+    sys.path[0] = str(script.parent)  # as ``python benchmarks/<script>.py`` has it (not tools/)
+    sys.argv = [str(script), *argv[1:]]
+    results = ROOT / "benchmarks" / "results"
+    started = time.time()
+    code = 0
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    if code == 0:
+        record(results, started, sorted(set(loaded_code()) | {script.relative_to(ROOT).as_posix()}))
+    return code
+
+
+def record(results: Path, since: float, files: list[str]) -> list[Path]:
+    """Add ``loaded_code`` to every results file in ``results`` written at or after ``since``."""
+    done = []
+    for path in sorted(results.glob("*.json")):
+        if path.stat().st_mtime < since - 1:
+            continue
+        data = json.loads(path.read_text())
+        if isinstance(data, dict):
+            data["loaded_code"] = files
+            path.write_text(json.dumps(data, indent=2, default=str) + "\n")
+            done.append(path)
+    return done
+
+
+if __name__ == "__main__":
+    sys.exit(main())
