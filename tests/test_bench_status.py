@@ -110,14 +110,7 @@ def test_bench_run_records_the_loaded_code_in_the_files_its_script_writes(tmp_pa
     files = bench_run.loaded_code()
     assert "abc_memory/boxes.py" in files
     assert not any(f.startswith(("tests/", ".venv/", "tools/")) for f in files)
-    old, new = tmp_path / "old.json", tmp_path / "new.json"
-    old.write_text(json.dumps({"commit": "a"}))
-    import os
-    import time
-
-    os.utime(old, (time.time() - 60, time.time() - 60))
-    since = time.time()
-    new.write_text(json.dumps({"commit": "b", "seed": 1}))
-    assert bench_run.record(tmp_path, since, ["abc_memory/boxes.py"]) == [new]
-    assert json.loads(new.read_text())["loaded_code"] == ["abc_memory/boxes.py"]
-    assert "loaded_code" not in json.loads(old.read_text())
+    path = tmp_path / "new.json"
+    path.write_text(json.dumps({"commit": "b", "seed": 1}))
+    assert bench_run.record([path], ["abc_memory/boxes.py"]) == [path]
+    assert json.loads(path.read_text()) == {"commit": "b", "seed": 1, "loaded_code": ["abc_memory/boxes.py"]}

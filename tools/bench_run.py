@@ -3,22 +3,20 @@
     python tools/bench_run.py benchmarks/extraction.py --seed 1 ...
 
 The script runs as ``__main__`` with its own arguments, as ``python benchmarks/<script>.py`` would run it
-(its folder first on ``sys.path``). When it ends, each results file it wrote (``benchmarks/results/*.json``
-changed since it started) gets ``loaded_code``: the repo-relative Python files of this project the run
+(its folder first on ``sys.path``). When it ends, each results file it wrote (``benchmarks/results/*.json``,
+through ``Path.write_text`` as every script writes them) gets ``loaded_code``: the repo-relative Python files of this project the run
 imported (the script included). ``tools/bench_status.py`` then counts a results file
 stale only when one of those files (or a data file beside one) changed, so a change to code the run
-never loaded leaves its figures current. Run one wrapped benchmark at a time per checkout (two at once would
-stamp each other's files); a worktree per run is the safe way to run them side by side. A wrapper rather than
-a change to the benchmark helpers, which
+never loaded leaves its figures current. A wrapper rather than a change to the benchmark helpers, which
 every results file depends on: the helpers stay as the published figures ran them.
 """
 
 from __future__ import annotations
 
 import json
+import pathlib
 import runpy
 import sys
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,24 +49,33 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     sys.path[0] = str(script.parent)  # as ``python benchmarks/<script>.py`` has it (not tools/)
     sys.argv = [str(script), *argv[1:]]
-    results = ROOT / "benchmarks" / "results"
-    started = time.time()
+    results = (ROOT / "benchmarks" / "results").resolve()
+    written: set[Path] = set()
+    write_text = pathlib.Path.write_text
+
+    def recording_write_text(self, *args, **kwargs):
+        out = write_text(self, *args, **kwargs)
+        if self.suffix == ".json" and self.resolve().parent == results:
+            written.add(self.resolve())
+        return out
+
+    pathlib.Path.write_text = recording_write_text  # this process's writes only: runs side by side are safe
     code = 0
     try:
         runpy.run_path(str(script), run_name="__main__")
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    finally:
+        pathlib.Path.write_text = write_text
     if code == 0:
-        record(results, started, sorted(set(loaded_code()) | {script.relative_to(ROOT).as_posix()}))
+        record(sorted(written), sorted(set(loaded_code()) | {script.relative_to(ROOT).as_posix()}))
     return code
 
 
-def record(results: Path, since: float, files: list[str]) -> list[Path]:
-    """Add ``loaded_code`` to every results file in ``results`` written at or after ``since``."""
+def record(paths: list[Path], files: list[str]) -> list[Path]:
+    """Add ``loaded_code`` (``files``) to each results file of ``paths``."""
     done = []
-    for path in sorted(results.glob("*.json")):
-        if path.stat().st_mtime < since - 1:
-            continue
+    for path in paths:
         data = json.loads(path.read_text())
         if isinstance(data, dict):
             data["loaded_code"] = files
