@@ -12,7 +12,16 @@ and replays that step with other object masks in the same run:
 * ``ORACLE`` - the renderer's object mask of F_c inside the box (an upper bound, not a method);
 * ``grabcut`` - OpenCV's GrabCut initialised with the box;
 * ``border`` - the correspondence backend's foreground from the crop's border colours;
-* ``none`` - the plain mean of the mapped points (the paper's rule).
+* ``none`` - the plain mean of the mapped points (the paper's rule);
+* ``largest`` - the colour model's largest connected piece (table decals that pass the colour test are
+  separate pieces);
+* ``refined`` - the colour model again, in the box of its own support (pieces of 30 px or more, grown by
+  a tenth): a tighter box, a ring closer to the object;
+* ``under-hand`` - colours under the mapped points (what the hand covered at F_j is the object at F_c)
+  that are twice as dense there as in the ring.
+
+The records are also split by how much of the box the object fills (from the renderer's mask: a
+diagnosis, not an input): a loose box is where the colour model loses.
 
 Each row gives the hit rate of the records' means (inside the affordance mask of
 F_c) and the mask's IoU with the renderer's object mask inside the box. Nothing of
@@ -40,7 +49,9 @@ from support.common import ci_text, commit, generator_key, machine, provenance, 
 
 CATEGORIES = ["bottle", "bowl", "cup", "door_handle", "drawer", "fork", "knife", "mug", "pan", "scissors",
               "spatula", "wine_glass"]
-MASKS = ("colour", "ORACLE", "grabcut", "border", "none")
+MASKS = ("colour", "ORACLE", "grabcut", "border", "none", "largest", "refined", "under-hand")
+#: the object's share of the box below which a record counts as a loose box (the split of the hit rate)
+LOOSE_BOX = 0.25
 
 
 @contextmanager
@@ -98,7 +109,67 @@ def object_mask(kind: str, call: dict, gt_object: np.ndarray, config) -> np.ndar
         from runtime.correspondence.foreground import estimate_foreground
 
         return estimate_foreground(call["clear"][y1:y2, x1:x2][:, :, ::-1].copy()) > 0.5
+    if kind == "largest":
+        colour = pp.object_support(call["clear"], call["box"], config)[0]
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(colour.astype(np.uint8), connectivity=8)
+        return colour if n <= 2 else labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    if kind == "refined":
+        return refined_support(call, config)
+    if kind == "under-hand":
+        return under_hand(call, config)
     return None
+
+
+def refined_support(call: dict, config, min_piece: int = 30, grow: float = 0.1) -> np.ndarray:
+    """The colour model recomputed in the box of its own support, pasted back into the detector's box."""
+    import cv2
+
+    import abc_memory.contact.postprocess as pp
+
+    img = call["clear"]
+    first, origin = pp.object_support(img, call["box"], config)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(first.astype(np.uint8), connectivity=8)
+    big = [k for k in range(1, n) if stats[k, cv2.CC_STAT_AREA] >= min_piece]
+    if not big:
+        return first
+    ys, xs = np.nonzero(np.isin(labels, big))
+    bx1, by1, bx2, by2 = xs.min() + origin[0], ys.min() + origin[1], xs.max() + 1 + origin[0], ys.max() + 1 + origin[1]
+    gw, gh = grow * (bx2 - bx1), grow * (by2 - by1)
+    H, W = img.shape[:2]
+    mask, org = pp.object_support(img, (max(0, bx1 - gw), max(0, by1 - gh), min(W, bx2 + gw), min(H, by2 + gh)),
+                                  config)
+    out = np.zeros(first.shape, bool)
+    ox, oy = org[0] - origin[0], org[1] - origin[1]
+    X1, Y1 = max(0, ox), max(0, oy)
+    X2, Y2 = min(first.shape[1], ox + mask.shape[1]), min(first.shape[0], oy + mask.shape[0])
+    if X2 > X1 and Y2 > Y1:
+        out[Y1:Y2, X1:X2] = mask[Y1 - oy : Y2 - oy, X1 - ox : X2 - ox]
+    return out
+
+
+def under_hand(call: dict, config, ratio: float = 2.0) -> np.ndarray:
+    """Pixels of the box whose colour is ``ratio`` times denser under the mapped points than in the ring."""
+    import cv2
+
+    import abc_memory.contact.postprocess as pp
+
+    img = call["clear"]
+    H, W = img.shape[:2]
+    x1, y1, x2, y2 = int_box(call["box"], img.shape)
+    r, b = int(config.support_ring_px), config.support_bins
+    X1, Y1, X2, Y2 = max(0, x1 - r), max(0, y1 - r), min(W, x2 + r), min(H, y2 + r)
+    q = (img[Y1:Y2, X1:X2].astype(np.int32) * b) // 256
+    code = (q[..., 0] * b + q[..., 1]) * b + q[..., 2]
+    inside = np.zeros(code.shape, bool)
+    inside[y1 - Y1 : y2 - Y1, x1 - X1 : x2 - X1] = True
+    p = np.floor(call["mapped"] - np.array([X1, Y1])).astype(int)
+    p = p[(p[:, 0] >= 0) & (p[:, 0] < code.shape[1]) & (p[:, 1] >= 0) & (p[:, 1] < code.shape[0])]
+    if len(p) < config.support_min_points or (~inside).sum() == 0:
+        return pp.object_support(img, call["box"], config)[0]
+    h_pts = np.bincount(code[p[:, 1], p[:, 0]], minlength=b**3) / len(p)
+    h_ring = np.bincount(code[~inside], minlength=b**3) / (~inside).sum()
+    mask = (h_pts > ratio * h_ring)[code[y1 - Y1 : y2 - Y1, x1 - X1 : x2 - X1]]
+    return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
 
 def replay(call: dict, mask: np.ndarray | None, config) -> np.ndarray:
@@ -143,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     ious: dict[str, list[float]] = {k: [] for k in MASKS if k != "none"}
     seconds = {k: 0.0 for k in MASKS}
     built_hits = records = gt_events = 0
+    by_fill = {"loose": [0, 0], "tight": [0, 0]}  # colour row: [hits, records] by the object's share of the box
     mismatch = []
     t0 = time.perf_counter()
     for i, spec in enumerate(specs):
@@ -171,6 +243,10 @@ def main(argv: list[str] | None = None) -> int:
                 hits[kind] += hit
                 if kind == "colour" and hit != mask_at(aff, *mean):
                     mismatch.append(spec.clip_dir.name)
+                if kind == "colour":
+                    fill = by_fill["loose" if obj[y1:y2, x1:x2].mean() < LOOSE_BOX else "tight"]
+                    fill[0] += hit
+                    fill[1] += 1
                 if m is not None:
                     g = obj[y1:y2, x1:x2]
                     union = (m | g).sum() if m.shape == g.shape else 0
@@ -187,7 +263,9 @@ def main(argv: list[str] | None = None) -> int:
            "detector": args.detector,
            "machine": machine(), "clips": len(specs), "per_category": args.per_category,
            "categories": args.categories, "gt_events": gt_events, "records": records, "built_hits": built_hits,
-           "generator": generator_key(), "rows": rows, "seconds_total": round(time.perf_counter() - t0, 1)}
+           "generator": generator_key(), "rows": rows, "loose_box_share": LOOSE_BOX,
+           "colour_by_box_fill": {k: {"hits": v[0], "records": v[1],
+                                      "hit_rate": round(v[0] / v[1], 4) if v[1] else None} for k, v in by_fill.items()}, "seconds_total": round(time.perf_counter() - t0, 1)}
     lines = [f"# Object mask in F_c: the extraction's hit rate with other masks (seed {args.seed})", "",
              f"{len(specs)} synthetic clips ({args.per_category} per category, seed {args.seed}), built with the "
              f"`{args.detector}` detections at commit `{out['commit'][:12]}`: {records} records of {gt_events} ground-truth "
@@ -197,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
              "| --- | --- | --- | --- | --- | --- |"]
     label = {"colour": "colour model (the default)", "ORACLE": "ORACLE: renderer's object mask",
              "grabcut": "GrabCut from the box", "border": "border-colour foreground (runtime)",
-             "none": "none: plain mean (the paper)"}
+             "none": "none: plain mean (the paper)", "largest": "colour model, largest piece",
+             "refined": "colour model in its own support's box", "under-hand": "colours under the mapped points"}
     for k in MASKS:
         r = rows[k]
         iou = "-" if r["mask_iou_mean"] is None else f"{r['mask_iou_mean']:.3f}"
@@ -205,6 +284,10 @@ def main(argv: list[str] | None = None) -> int:
                      f"{iou} | {r['ms_per_record']:.1f} |")
     lines += ["", "The ORACLE row is an upper bound for a better object mask, not a method. The colour row "
               "replays the build's own step and must equal its hits (checked)."]
+    fills = out["colour_by_box_fill"]
+    lines += ["", f"Colour row by how much of the detector's box the object fills (renderer's mask; a diagnosis): "
+              f"under {LOOSE_BOX:.2f} (a loose box) {fills['loose']['hits']} of {fills['loose']['records']} hits, "
+              f"at least {LOOSE_BOX:.2f} {fills['tight']['hits']} of {fills['tight']['records']}."]
     write_results(args.name, out, "\n".join(lines))
     print("\n".join(lines))
     return 0
