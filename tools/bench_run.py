@@ -4,10 +4,10 @@
 
 The script runs as ``__main__`` with its own arguments, as ``python benchmarks/<script>.py`` would run it
 (its folder first on ``sys.path``). When it ends, each results file it wrote (``benchmarks/results/*.json``,
-through ``Path.write_text`` as every script writes them) gets ``loaded_code``: the repo-relative Python files of this project the run
-imported (the script included). ``tools/bench_status.py`` then counts a results file
-stale only when one of those files (or a data file beside one) changed, so a change to code the run
-never loaded leaves its figures current. A wrapper rather than a change to the benchmark helpers, which
+through ``Path.write_text`` as every script writes them) gets ``loaded_code``: the repo-relative Python
+files of this project the run imported (the script included). ``tools/bench_status.py`` then counts a
+results file stale only when one of those files (or a data file beside one) changed, so a change to code
+the run never loaded leaves its figures current. A wrapper rather than a change to the benchmark helpers, which
 every results file depends on: the helpers stay as the published figures ran them.
 """
 
@@ -41,8 +41,11 @@ def loaded_code(root: Path = ROOT) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
+        if not argv:
+            print("usage: python tools/bench_run.py benchmarks/<script>.py [its arguments...]", file=sys.stderr)
+            return 2
         print(__doc__.strip())
-        return 0 if argv else 2
+        return 0
     script = Path(argv[0]).resolve()
     if not script.is_file() or script.parent != ROOT / "benchmarks":
         print(f"bench_run: {argv[0]} is not a script in {ROOT / 'benchmarks'}", file=sys.stderr)
