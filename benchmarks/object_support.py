@@ -10,6 +10,8 @@ and replays that step with other object masks in the same run:
 
 * ``colour`` - the default colour model (the replay must give the build's own hits);
 * ``ORACLE`` - the renderer's object mask of F_c inside the box (an upper bound, not a method);
+* ``ORACLE box`` - the default colour model, in the renderer's box of the object at F_c rather than the
+  detector's (what a tight object box would give; an upper bound too);
 * ``grabcut`` - OpenCV's GrabCut initialised with the box;
 * ``border`` - the correspondence backend's foreground from the crop's border colours;
 * ``none`` - the plain mean of the mapped points (the paper's rule);
@@ -49,7 +51,7 @@ from support.common import ci_text, commit, generator_key, machine, provenance, 
 
 CATEGORIES = ["bottle", "bowl", "cup", "door_handle", "drawer", "fork", "knife", "mug", "pan", "scissors",
               "spatula", "wine_glass"]
-MASKS = ("colour", "ORACLE", "grabcut", "border", "none", "largest", "refined", "under-hand")
+MASKS = ("colour", "ORACLE", "ORACLE box", "grabcut", "border", "none", "largest", "refined", "under-hand")
 #: the object's share of the box below which a record counts as a loose box (the split of the hit rate)
 LOOSE_BOX = 0.25
 
@@ -172,17 +174,25 @@ def under_hand(call: dict, config, ratio: float = 2.0) -> np.ndarray:
     return cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)).astype(bool)
 
 
-def replay(call: dict, mask: np.ndarray | None, config) -> np.ndarray:
-    """The mean the post-processing gives with ``mask`` as the object (its own steps, in its order)."""
+def replay(call: dict, mask: np.ndarray | None, config, origin: tuple | None = None) -> np.ndarray:
+    """The mean the post-processing gives with ``mask`` as the object (its own steps, in its order);
+    ``origin``: the mask's top-left pixel in F_c (default: the detector box's)."""
     import abc_memory.contact.postprocess as pp
 
     pts = call["mapped"]
     if mask is None:
         return pts.mean(axis=0)
-    x1, y1, _, _ = int_box(call["box"], call["clear"].shape)
-    pts = pp.keep_on_object(pts, mask, (x1, y1), config)
-    pts = pp.covered_part(pts, call["clear"], mask, (x1, y1), config)
-    return pp.snap_to_object(pts.mean(axis=0), mask, (x1, y1), config)
+    if origin is None:
+        origin = int_box(call["box"], call["clear"].shape)[:2]
+    pts = pp.keep_on_object(pts, mask, origin, config)
+    pts = pp.covered_part(pts, call["clear"], mask, origin, config)
+    return pp.snap_to_object(pts.mean(axis=0), mask, origin, config)
+
+
+def gt_box(gt_object: np.ndarray) -> tuple[int, int, int, int] | None:
+    """The renderer's box of the object in F_c (None: the object is not in view)."""
+    ys, xs = np.nonzero(gt_object)
+    return None if len(xs) == 0 else (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -196,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default="object_support")
     args = ap.parse_args(argv)
 
+    import abc_memory.contact.postprocess as pp
     from abc_memory.build import BuildConfig, build_clip, resolve_sources
     from abc_memory.encoders import get_encoder
     from abc_memory.synth.clips import generate_clips
@@ -237,9 +248,15 @@ def main(argv: list[str] | None = None) -> int:
             x1, y1, x2, y2 = int_box(call["box"], call["clear"].shape)
             for kind in MASKS:
                 t = time.perf_counter()
-                m = object_mask(kind, call, obj, pconf)
+                origin, g = None, obj[y1:y2, x1:x2]
+                if kind == "ORACLE box":
+                    box = gt_box(obj) or call["box"]
+                    m, origin = pp.object_support(call["clear"], box, pconf)
+                    g = obj[origin[1] : origin[1] + m.shape[0], origin[0] : origin[0] + m.shape[1]]
+                else:
+                    m = object_mask(kind, call, obj, pconf)
                 seconds[kind] += time.perf_counter() - t
-                hit = mask_at(aff, *replay(call, m, pconf))
+                hit = mask_at(aff, *replay(call, m, pconf, origin))
                 hits[kind] += hit
                 if kind == "colour" and hit != mask_at(aff, *mean):
                     mismatch.append(spec.clip_dir.name)
@@ -248,7 +265,6 @@ def main(argv: list[str] | None = None) -> int:
                     fill[0] += hit
                     fill[1] += 1
                 if m is not None:
-                    g = obj[y1:y2, x1:x2]
                     union = (m | g).sum() if m.shape == g.shape else 0
                     if union:
                         ious[kind].append(float((m & g).sum() / union))
@@ -274,6 +290,7 @@ def main(argv: list[str] | None = None) -> int:
              "| object mask | hits | hit rate | 95% CI | mask IoU in the box | ms / record |",
              "| --- | --- | --- | --- | --- | --- |"]
     label = {"colour": "colour model (the default)", "ORACLE": "ORACLE: renderer's object mask",
+             "ORACLE box": "ORACLE box: colour model in the renderer's object box",
              "grabcut": "GrabCut from the box", "border": "border-colour foreground (runtime)",
              "none": "none: plain mean (the paper)", "largest": "colour model, largest piece",
              "refined": "colour model in its own support's box", "under-hand": "colours under the mapped points"}
@@ -282,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
         iou = "-" if r["mask_iou_mean"] is None else f"{r['mask_iou_mean']:.3f}"
         lines.append(f"| {label[k]} | {r['hits']} | {r['hit_rate']:.3f} | {ci_text(r['hit_rate'], records)} | "
                      f"{iou} | {r['ms_per_record']:.1f} |")
-    lines += ["", "The ORACLE row is an upper bound for a better object mask, not a method. The colour row "
+    lines += ["", "The ORACLE rows are upper bounds for a better object mask or box, not methods. The colour row "
               "replays the build's own step and must equal its hits (checked)."]
     fills = out["colour_by_box_fill"]
     lines += ["", f"Colour row by how much of the detector's box the object fills (renderer's mask; a diagnosis): "
