@@ -9,7 +9,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all lint demo bench bench-status clean lock wheel-smoke browser-deps
+.PHONY: install test test-all lint demo bench bench-status bench-stale clean lock wheel-smoke browser-deps
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -90,6 +90,10 @@ bench: $(STAMP)
 # Which results files still describe the code (the commit each names against HEAD, over the files each benchmark reaches; comment-only edits aside)
 bench-status:
 	$(PYTHON) tools/bench_status.py
+
+# Rerun only the results files bench-status lists as stale (each file's recorded command; older files: see bench)
+bench-stale: $(STAMP)
+	$(BIN)/python tools/bench_status.py --rerun
 
 clean:
 	rm -rf $(VENV) demo_out benchmarks/work .pytest_cache .ruff_cache dist build

@@ -112,5 +112,23 @@ def test_bench_run_records_the_loaded_code_in_the_files_its_script_writes(tmp_pa
     assert not any(f.startswith(("tests/", ".venv/", "tools/")) for f in files)
     path = tmp_path / "new.json"
     path.write_text(json.dumps({"commit": "b", "seed": 1}))
-    assert bench_run.record([path], ["abc_memory/boxes.py"]) == [path]
-    assert json.loads(path.read_text()) == {"commit": "b", "seed": 1, "loaded_code": ["abc_memory/boxes.py"]}
+    assert bench_run.record([path], ["abc_memory/boxes.py"], ["benchmarks/b.py", "--seed", "1"]) == [path]
+    assert json.loads(path.read_text()) == {"commit": "b", "seed": 1, "loaded_code": ["abc_memory/boxes.py"],
+                                            "command": ["benchmarks/b.py", "--seed", "1"]}
+
+
+def test_rerun_runs_each_recorded_command_once_and_lists_files_without_one(tmp_path, monkeypatch, capsys):
+    cmd = ["benchmarks/extraction.py", "--seed", "1"]
+    (tmp_path / "a.json").write_text(json.dumps({"command": cmd}))
+    (tmp_path / "b.json").write_text(json.dumps({"command": cmd}))  # one run wrote both
+    (tmp_path / "old.json").write_text(json.dumps({"commit": "x"}))
+    ran = []
+
+    class Done:
+        returncode = 0
+
+    monkeypatch.setattr(bench_status.subprocess, "run", lambda line, cwd: ran.append(line) or Done())
+    rows = [{"file": "a.json"}, {"file": "b.json"}, {"file": "old.json"}]
+    assert bench_status.rerun(rows, tmp_path, "py") == 0
+    assert ran == [["py", str(bench_status.ROOT / "tools" / "bench_run.py"), *cmd]]
+    assert "old.json: no recorded command" in capsys.readouterr().err

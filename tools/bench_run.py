@@ -4,11 +4,12 @@
 
 The script runs as ``__main__`` with its own arguments, as ``python benchmarks/<script>.py`` would run it
 (its folder first on ``sys.path``). When it ends, each results file it wrote (``benchmarks/results/*.json``,
-through ``Path.write_text`` as every script writes them) gets ``loaded_code``: the repo-relative Python
-files of this project the run imported (the script included). ``tools/bench_status.py`` then counts a
-results file stale only when one of those files (or a data file beside one) changed, so a change to code
-the run never loaded leaves its figures current. A wrapper rather than a change to the benchmark helpers, which
-every results file depends on: the helpers stay as the published figures ran them.
+through ``Path.write_text`` as every script writes them) gets ``loaded_code``, the repo-relative Python
+files of this project the run imported (the script included), and ``command``, the script and its
+arguments. ``tools/bench_status.py`` then counts a results file stale only when one of those files (or a
+data file beside one) changed, so a change to code the run never loaded leaves its figures current, and
+``--rerun`` runs the stale files' commands again. A wrapper rather than a change to the benchmark helpers,
+which every results file depends on: the helpers stay as the published figures ran them.
 """
 
 from __future__ import annotations
@@ -71,17 +72,21 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         pathlib.Path.write_text = write_text
     if code == 0:
-        record(sorted(written), sorted(set(loaded_code()) | {script.relative_to(ROOT).as_posix()}))
+        command = [script.relative_to(ROOT).as_posix(), *argv[1:]]
+        record(sorted(written), sorted(set(loaded_code()) | {command[0]}), command)
     return code
 
 
-def record(paths: list[Path], files: list[str]) -> list[Path]:
-    """Add ``loaded_code`` (``files``) to each results file of ``paths``."""
+def record(paths: list[Path], files: list[str], command: list[str] | None = None) -> list[Path]:
+    """Add ``loaded_code`` (``files``) and the ``command`` that wrote it (script and arguments, what
+    ``bench_status.py --rerun`` runs again) to each results file of ``paths``."""
     done = []
     for path in paths:
         data = json.loads(path.read_text())
         if isinstance(data, dict):
             data["loaded_code"] = files
+            if command is not None:
+                data["command"] = command
             path.write_text(json.dumps(data, indent=2, default=str) + "\n")
             done.append(path)
     return done

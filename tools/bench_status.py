@@ -13,6 +13,7 @@ to keep behaviour (a refactor behind a switch that is off), since only a rerun s
 
     python tools/bench_status.py            # a Markdown table, one row per results file
     python tools/bench_status.py --stale    # ... and exit 1 when any file is stale
+    python tools/bench_status.py --rerun    # run the stale files' recorded commands again (tools/bench_run.py)
 
 Run it before quoting a figure, and rerun the stale rows' commands (the Makefile's ``bench`` target lists
 them) before a release.
@@ -224,6 +225,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--results", type=Path, default=RESULTS, help="results folder (default benchmarks/results)")
     ap.add_argument("--stale", action="store_true", help="exit 1 when any results file is not current")
     ap.add_argument("--json", action="store_true", help="print JSON rather than Markdown")
+    ap.add_argument("--rerun", action="store_true",
+                    help="run again, one after another, the command each stale file records (written through "
+                         "tools/bench_run.py, as make bench does); files without one are listed")
+    ap.add_argument("--python", default=sys.executable, help="the interpreter --rerun runs them with")
     ap.add_argument("--whole", action="store_true",
                     help="count a change to any package file, not only to those the benchmark reaches")
     args = ap.parse_args(argv)
@@ -247,7 +252,30 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             ch = ", ".join(r["changed"][:4]) + (f" (+{len(r['changed']) - 4} more)" if len(r["changed"]) > 4 else "")
             print(f"| {r['file']} | {r['commit']} | {r['seed']} | {r['state']} | {ch or '-'} |")
+    if args.rerun:
+        return rerun([r for r in rows if r["state"] != "current"], args.results, args.python)
     return 1 if args.stale and any(r["state"] != "current" for r in rows) else 0
+
+
+def rerun(stale: list[dict], results: Path, python: str) -> int:
+    """Run the recorded command of each stale file once (a command that writes several files runs once)."""
+    commands: list[list[str]] = []
+    for r in stale:
+        command = json.loads((results / r["file"]).read_text()).get("command")
+        if not (isinstance(command, list) and command and all(isinstance(c, str) for c in command)):
+            print(f"# {r['file']}: no recorded command (written before tools/bench_run.py); "
+                  "see the Makefile's bench target", file=sys.stderr)
+            continue
+        if command not in commands:
+            commands.append(command)
+    for command in commands:
+        line = [python, str(ROOT / "tools" / "bench_run.py"), *command]
+        print("+ " + " ".join(line[1:]), flush=True)
+        done = subprocess.run(line, cwd=ROOT)
+        if done.returncode != 0:
+            print(f"{' '.join(command)} failed (exit {done.returncode})", file=sys.stderr)
+            return done.returncode
+    return 0
 
 
 if __name__ == "__main__":
