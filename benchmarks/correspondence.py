@@ -203,7 +203,7 @@ def main(argv=None) -> int:
         f"{sp['ms_per_map_8_variants_cached_target_p50']:.1f} ms",
         f"- 1-min load average (higher of start and end of the timing): {sp['load_average_1min']:.1f} on {os.cpu_count()} CPUs "
         + ("(other jobs shared the machine; absolute times are inflated by it)"
-           if sp["load_average_1min"] > 1.5 else "(the machine was otherwise quiet)"),
+           if sp["load_average_1min"] > (os.cpu_count() or 1) else "(no more load than the machine has CPUs)"),
         "",
         "## Warped pairs (same crop, rotation/scale/flip): error / target long side",
         "",
