@@ -248,3 +248,23 @@ def test_one_grasp_without_the_one_hand_rule_keeps_gaps_and_both_sides():
     out = det._first_run_only(_frames_for_one_grasp())
     assert _contact_runs(out, "right") == [2, 3, 4, 7, 8]  # at 6 the spurious region overlaps the object more
     assert _contact_runs(out, "left") == [6]
+
+
+def test_hand_tip_keeps_the_fingers_end_of_an_arm_that_enters_the_view():
+    from abc_memory.detections.builtin_clip import hand_tip
+
+    h, w = 120, 200
+    view = np.ones((h, w), bool)
+    arm = np.zeros((h, w), bool)
+    arm[60:120, 90:110] = True  # the forearm, from the bottom border up
+    arm[40:60, 80:130] = True  # the hand at its end, bent to the right
+    loose = np.zeros((h, w), bool)
+    loose[10:20, 10:20] = True  # a hand whose sleeve is not skin: touches no border
+    tip = hand_tip(arm | loose, view, 30, 3)
+    assert tip[10:20, 10:20].all()  # kept whole
+    assert tip[40:60, 110:130].any() and not tip[90:120, 90:110].any()  # the far end, not the wrist
+    # the frame's own border counts as the view's edge (a registered mask ends there, not at the image's)
+    view[100:, :] = False
+    inner = arm & view
+    assert not hand_tip(inner, view, 30, 3)[85:100, 90:110].any()
+    assert hand_tip(arm, view, 0, 3).sum() < arm.sum()  # length 0: the farthest pixels only
