@@ -8,7 +8,7 @@ import pytest
 from abc_memory.boxes import iou
 from abc_memory.detections import DETECTOR_IDS, match_hands_to_objects  # noqa: E402
 from abc_memory.detections.builtin import BuiltinDetector, BuiltinDetectorConfig, skin_mask  # noqa: E402
-from tests.support.tabletop import clip, draw_hand, draw_object, grasp_clip, table
+from tests.support.tabletop import SKIN_BGR, clip, draw_hand, draw_object, grasp_clip, table
 
 
 @pytest.mark.parametrize("side", ["right", "left"])
@@ -268,3 +268,15 @@ def test_hand_tip_keeps_the_fingers_end_of_an_arm_that_enters_the_view():
     inner = arm & view
     assert not hand_tip(inner, view, 30, 3)[85:100, 90:110].any()
     assert hand_tip(arm, view, 0, 3).sum() < arm.sum()  # length 0: the farthest pixels only
+
+
+def test_object_at_rest_is_bounded_by_the_hand_tip_not_a_bare_forearm():
+    # a bare forearm is skin from the frame border to the hand: the object at rest is bounded with the
+    # hand's tip, so its box before the contact is the object's (the whole mask and the held part's colours
+    # against the ring only, the defaults of the round before, give a box that runs up the lift's path)
+    frames, truth = grasp_clip(sleeve=SKIN_BGR)
+    before = BuiltinDetectorConfig(hand_tip_px=0, held_table_model=False, held_colour_ratio=1.5)
+    for cfg, good in ((BuiltinDetectorConfig(), True), (before, False)):
+        dets = BuiltinDetector(cfg).detect(frames)
+        fit = [iou(dets[i].objects[0].box, truth[i]["object_box"]) if dets[i].objects else 0.0 for i in range(12)]
+        assert (min(fit) > 0.9) == good, fit

@@ -83,10 +83,10 @@ def clip(
     return frames, truth
 
 
-def grasp_clip(n: int = 30, w: int = 320, h: int = 240, seed: int = 0, side: str = "right"):
+def grasp_clip(n: int = 30, w: int = 320, h: int = 240, seed: int = 0, side: str = "right", sleeve=(60, 40, 150)):
     """Frames and truth of a grasp as egocentric clips show it: the hand waits low in the view (frames
     0-5), reaches fast and slows down (6-11), holds still on the object (contact from frame 12), then
-    lifts it with the object (3 px a frame from frame 18)."""
+    lifts it with the object (3 px a frame from frame 18). ``sleeve=SKIN_BGR``: a bare forearm."""
     rng = np.random.default_rng(seed)
     base = table(rng, w, h)
     obj0 = (130, 60, 190, 110)
@@ -105,7 +105,7 @@ def grasp_clip(n: int = 30, w: int = 320, h: int = 240, seed: int = 0, side: str
         img = base.copy()
         obj = (obj0[0], obj0[1] - lift, obj0[2], obj0[3] - lift)
         draw_object(img, obj)
-        draw_hand(img, (int(round(c[0])), int(round(c[1])) - lift), side=side)
+        draw_hand(img, (int(round(c[0])), int(round(c[1])) - lift), side=side, sleeve=sleeve)
         frames.append(img)
         truth.append({"contact": i >= 12, "object_box": obj})
     return frames, truth
