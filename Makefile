@@ -80,6 +80,7 @@ bench: $(STAMP)
 	$(BIN)/python tools/bench_run.py benchmarks/affordance.py --seed 0
 	$(BIN)/python tools/bench_run.py benchmarks/affordance.py --seed 3  # more tuning seeds: the query's selection rule
 	$(BIN)/python tools/bench_run.py benchmarks/affordance.py --seed 4
+	$(BIN)/python tools/bench_run.py benchmarks/selection.py  # the query's selection rule and k, on the tuning seeds 0 3 4
 	$(BIN)/python tools/bench_run.py benchmarks/grasp.py --clips-per-category 3 --seed 1
 	$(BIN)/python tools/bench_run.py benchmarks/grasp.py --clips-per-category 3 --seed 0 --name grasp_seed0
 	$(BIN)/python tools/bench_run.py benchmarks/dift_cache.py
