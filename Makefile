@@ -92,9 +92,11 @@ bench: $(STAMP)
 bench-status:
 	$(PYTHON) tools/bench_status.py
 
-# Rerun only the results files bench-status lists as stale (each file's recorded command; older files: see bench)
+# Rerun only the results files bench-status lists as stale (each file's recorded command; older files: see bench).
+# JOBS=2 runs two at a time (never two sharing a scratch folder), then the timing benchmarks one by one, alone
+JOBS ?= 1
 bench-stale: $(STAMP)
-	$(BIN)/python tools/bench_status.py --rerun
+	$(BIN)/python tools/bench_status.py --rerun --jobs $(JOBS)
 
 clean:
 	rm -rf $(VENV) demo_out benchmarks/work .pytest_cache .ruff_cache dist build

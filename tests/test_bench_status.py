@@ -132,3 +132,67 @@ def test_rerun_runs_each_recorded_command_once_and_lists_files_without_one(tmp_p
     assert bench_status.rerun(rows, tmp_path, "py") == 0
     assert ran == [["py", str(bench_status.ROOT / "tools" / "bench_run.py"), *cmd]]
     assert "old.json: no recorded command" in capsys.readouterr().err
+
+
+class _FakeRuns:
+    """Popen stand-in: each process ends after a few polls; records what ran beside what."""
+
+    def __init__(self, fail=()):
+        self.live, self.started, self.beside, self.fail = [], [], [], set(fail)
+
+    def __call__(self, line, cwd, stdout, stderr):
+        fake = self
+
+        class Proc:
+            polls, returncode, name = 0, None, Path(line[2]).stem + " " + " ".join(line[3:])
+
+            def poll(self):
+                self.polls += 1
+                if self.polls >= 3:
+                    self.returncode = 1 if self.name in fake.fail else 0
+                    if self in fake.live:
+                        fake.live.remove(self)
+                return self.returncode
+
+        proc = Proc()
+        self.beside.append((proc.name, sorted(p.name for p in self.live)))
+        self.live.append(proc)
+        self.started.append(proc.name)
+        return proc
+
+
+def _stale(tmp_path, commands):
+    rows = []
+    for i, cmd in enumerate(commands):
+        (tmp_path / f"r{i}.json").write_text(json.dumps({"command": cmd}))
+        rows.append({"file": f"r{i}.json"})
+    return rows
+
+
+def test_parallel_rerun_keeps_scratch_groups_apart_and_runs_timing_benchmarks_last_alone(tmp_path, monkeypatch):
+    runs = _FakeRuns()
+    monkeypatch.setattr(bench_status.subprocess, "Popen", runs)
+    monkeypatch.setattr(bench_status.time, "sleep", lambda s: None)
+    rows = _stale(tmp_path, [["benchmarks/api_load.py"], ["benchmarks/extraction.py", "--seed", "1"],
+                             ["benchmarks/object_support.py"], ["benchmarks/grasp.py"],
+                             ["benchmarks/flows.py"], ["benchmarks/affordance.py", "--seed", "0"]])
+    assert bench_status.rerun(rows, tmp_path, "py", jobs=2, logs=tmp_path / "logs") == 0
+    assert sorted(runs.started) == sorted(["api_load ", "extraction --seed 1", "object_support ", "grasp ",
+                                           "flows ", "affordance --seed 0"])
+    assert runs.started[-2:] == ["api_load ", "flows "]  # the timing benchmarks, after every other
+    beside = dict(runs.beside)
+    assert beside["api_load "] == [] and beside["flows "] == []  # ... and alone
+    assert all(len(b) <= 1 for _, b in runs.beside)  # two at a time
+    assert "extraction --seed 1" not in beside["object_support "]  # they share benchmarks/work/extraction
+    assert beside["grasp "] == ["extraction --seed 1"]  # ... while unrelated ones run side by side
+    assert (tmp_path / "logs").is_dir()
+
+
+def test_parallel_rerun_starts_nothing_after_a_failure_and_returns_its_exit_code(tmp_path, monkeypatch):
+    runs = _FakeRuns(fail={"extraction "})
+    monkeypatch.setattr(bench_status.subprocess, "Popen", runs)
+    monkeypatch.setattr(bench_status.time, "sleep", lambda s: None)
+    rows = _stale(tmp_path, [["benchmarks/extraction.py"], ["benchmarks/object_support.py"],
+                             ["benchmarks/flows.py"]])
+    assert bench_status.rerun(rows, tmp_path, "py", jobs=2, logs=tmp_path / "logs") == 1
+    assert runs.started == ["extraction "]

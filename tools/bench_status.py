@@ -14,6 +14,7 @@ to keep behaviour (a refactor behind a switch that is off), since only a rerun s
     python tools/bench_status.py            # a Markdown table, one row per results file
     python tools/bench_status.py --stale    # ... and exit 1 when any file is stale
     python tools/bench_status.py --rerun    # run the stale files' recorded commands again (tools/bench_run.py)
+    python tools/bench_status.py --rerun --jobs 2   # ... two at a time; the timing benchmarks after, alone
 
 Run it before quoting a figure, and rerun the stale rows' commands (the Makefile's ``bench`` target lists
 them) before a release.
@@ -27,6 +28,7 @@ import json
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,6 +36,10 @@ RESULTS = ROOT / "benchmarks" / "results"
 #: the project's code a benchmark may run besides its own script (``--whole``: all of it counts)
 SHARED = ["abc_memory", "runtime", "flows", "robo_abc", "benchmarks/support"]
 #: top-level import names -> their folder (``support`` and the scripts: benchmarks put ``benchmarks`` on sys.path)
+#: benchmarks whose headline is a time (latency, throughput, speed-up): ``--jobs`` runs them last, one at a time
+TIMING = {"api_load", "dift_cache", "flows", "long_recording", "retrieval", "store"}
+#: benchmarks that share another's scratch folder or clip cache: ``--jobs`` never runs two of a group at once
+SCRATCH = {"object_support": "extraction", "selection": "affordance"}
 PACKAGES = {"abc_memory": "abc_memory", "runtime": "runtime", "flows": "flows", "robo_abc": "robo_abc",
             "support": "benchmarks/support"}
 
@@ -228,6 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rerun", action="store_true",
                     help="run again, one after another, the command each stale file records (written through "
                          "tools/bench_run.py, as make bench does); files without one are listed")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="--rerun: run this many at a time (never two sharing a scratch folder), the timing "
+                         "benchmarks after them one by one; each into a log under benchmarks/work/rerun-logs")
     ap.add_argument("--python", default=sys.executable, help="the interpreter --rerun runs them with")
     ap.add_argument("--whole", action="store_true",
                     help="count a change to any package file, not only to those the benchmark reaches")
@@ -253,12 +262,12 @@ def main(argv: list[str] | None = None) -> int:
             ch = ", ".join(r["changed"][:4]) + (f" (+{len(r['changed']) - 4} more)" if len(r["changed"]) > 4 else "")
             print(f"| {r['file']} | {r['commit']} | {r['seed']} | {r['state']} | {ch or '-'} |")
     if args.rerun:
-        return rerun([r for r in rows if r["state"] != "current"], args.results, args.python)
+        return rerun([r for r in rows if r["state"] != "current"], args.results, args.python, args.jobs)
     return 1 if args.stale and any(r["state"] != "current" for r in rows) else 0
 
 
-def rerun(stale: list[dict], results: Path, python: str) -> int:
-    """Run the recorded command of each stale file once (a command that writes several files runs once)."""
+def _commands(stale: list[dict], results: Path) -> list[list[str]]:
+    """The distinct recorded commands of the stale files (a command that wrote several files appears once)."""
     commands: list[list[str]] = []
     for r in stale:
         command = json.loads((results / r["file"]).read_text()).get("command")
@@ -268,14 +277,62 @@ def rerun(stale: list[dict], results: Path, python: str) -> int:
             continue
         if command not in commands:
             commands.append(command)
-    for command in commands:
-        line = [python, str(ROOT / "tools" / "bench_run.py"), *command]
-        print("+ " + " ".join(line[1:]), flush=True)
-        done = subprocess.run(line, cwd=ROOT)
-        if done.returncode != 0:
-            print(f"{' '.join(command)} failed (exit {done.returncode})", file=sys.stderr)
-            return done.returncode
-    return 0
+    return commands
+
+
+def _script(command: list[str]) -> str:
+    return Path(command[0]).stem
+
+
+def rerun(stale: list[dict], results: Path, python: str, jobs: int = 1, logs: Path | None = None) -> int:
+    """Run the recorded command of each stale file once (a command that writes several files runs once).
+
+    ``jobs`` > 1 runs that many at a time, each into its own log under ``logs``, never two that share a
+    scratch folder (:data:`SCRATCH`), then the timing benchmarks (:data:`TIMING`) one by one on a quiet
+    machine: a latency measured beside another benchmark would not be the machine's."""
+    commands = _commands(stale, results)
+    if jobs <= 1:
+        for command in commands:
+            line = [python, str(ROOT / "tools" / "bench_run.py"), *command]
+            print("+ " + " ".join(line[1:]), flush=True)
+            done = subprocess.run(line, cwd=ROOT)
+            if done.returncode != 0:
+                print(f"{' '.join(command)} failed (exit {done.returncode})", file=sys.stderr)
+                return done.returncode
+        return 0
+    logs = logs or ROOT / "benchmarks" / "work" / "rerun-logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    quality = [c for c in commands if _script(c) not in TIMING]
+    timing = [c for c in commands if _script(c) in TIMING]
+    rc = _run_parallel(quality, python, jobs, logs)
+    return rc if rc else _run_parallel(timing, python, 1, logs)
+
+
+def _run_parallel(commands: list[list[str]], python: str, jobs: int, logs: Path) -> int:
+    """Run ``commands`` ``jobs`` at a time (one per scratch group); after a failure start no more."""
+    pending, running, failed = list(commands), {}, 0
+    while running or (pending and not failed):
+        busy = {SCRATCH.get(_script(c), _script(c)) for c, _ in running.values()}
+        for command in [] if failed else list(pending):
+            group = SCRATCH.get(_script(command), _script(command))
+            if len(running) >= jobs or group in busy:
+                continue
+            log = logs / ("-".join([_script(command), *(a.lstrip("-") for a in command[1:])])[:120] + ".log")
+            line = [python, str(ROOT / "tools" / "bench_run.py"), *command]
+            print(f"+ {' '.join(line[1:])}  (log: {log})", flush=True)
+            handle = log.open("w")
+            running[subprocess.Popen(line, cwd=ROOT, stdout=handle, stderr=subprocess.STDOUT)] = (command, handle)
+            busy.add(group)
+            pending.remove(command)
+        for proc in [p for p in running if p.poll() is not None]:
+            command, handle = running.pop(proc)
+            handle.close()
+            if proc.returncode != 0:
+                print(f"{' '.join(command)} failed (exit {proc.returncode}); see its log", file=sys.stderr)
+                failed = failed or proc.returncode
+        if running:
+            time.sleep(0.2)
+    return failed
 
 
 if __name__ == "__main__":
