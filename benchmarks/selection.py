@@ -10,7 +10,9 @@ chosen on tuning seeds and then checked once on the held-out seed with ``benchma
 Per seed: the affordance benchmark's memory clips (6 per seen category, rendered once and shared with it)
 built with the built-in detector, and its evaluation scenes (same seeds, so the same instances). Each scene
 is queried once with the largest k; each rule's answer for a smaller k is its choice among the first k
-memories (:func:`runtime.query.choose_among_first`, the query's own selection code). Beside the rules, in
+memories (:func:`runtime.query.choose_among_first`, the query's own selection code). Rows named CANDIDATE
+are rules not in the query yet, written here to be measured before they go in (:func:`in_box_choice`:
+the paper's rule among the memories whose mapped point falls inside the query's box). Beside the rules, in
 the same run: the box centre (the floor the goals are measured against) and the best of the k mapped
 points, an ORACLE upper bound that no rule can pass. Differences are against the paper's rule at the
 paper's k = 5, per seed, with their mean and standard error over the seeds.
@@ -42,6 +44,20 @@ def rules(sigmas) -> dict:
     for s in sigmas:
         out[f"consensus sigma={s:g}"] = {"selection": "consensus", "consensus_sigma": float(s)}
     return out
+
+
+def in_box_choice(answer, k: int, inner: float) -> int:
+    """A candidate rule, not in the query yet: the paper's rule among the first ``k`` memories whose mapped
+    point lies inside the query's object box shrunk by ``inner`` of its width and height per side (all
+    ``k`` when none does). The query is given the object's box, so a point outside it, or on its rim, is
+    off the object or at the edge of what the box holds."""
+    x1, y1, x2, y2 = answer.box
+    dx, dy = inner * (x2 - x1), inner * (y2 - y1)
+    first = answer.memories[: max(1, k)]
+    inside = [i for i, m in enumerate(first)
+              if x1 + dx <= m.mapped_point[0] <= x2 - dx and y1 + dy <= m.mapped_point[1] <= y2 - dy]
+    pool = inside or list(range(len(first)))
+    return max(pool, key=lambda i: first[i].correspondence_similarity)
 
 
 def _success(point, scale, heat) -> float:
@@ -94,6 +110,9 @@ def score_seed(seed: int, args, work: Path) -> dict:
             for name, cfg in configs.items():
                 _, p = choose_among_first(ans, k, cfg)
                 row["sr"][f"{name} k={k}"] = _success(p, scale, heat)
+            for inner in args.inner_margins:
+                i = in_box_choice(ans, k, inner)
+                row["sr"][f"CANDIDATE in box, inner margin {inner:g} k={k}"] = mem_sr[i]
             row["sr"][f"ORACLE best of k={k}"] = max(mem_sr[:k]) if mem_sr else 0.0
         x1, y1, x2, y2 = ans.box
         row["sr"]["box centre"] = _success(((x1 + x2) / 2, (y1 + y2) / 2), scale, heat)
@@ -133,8 +152,9 @@ def markdown(r: dict) -> str:
         f"(records per seed: {', '.join(str(s['records']) for s in r['per_seed'])}); scenes: "
         f"{r['params']['scenes']} per category. Each scene queried once at k = {max(r['params']['ks'])}; every "
         "rule below chooses among the same mapped points. Gain: SR minus the paper's rule at k = 5, mean over "
-        "the seeds +- its standard error. ORACLE rows are upper bounds (the best of the k mapped points), not "
-        "methods.", "",
+        "the seeds +- its standard error. CANDIDATE rows are rules not in the query yet (the paper's rule among "
+        "the memories whose mapped point lies inside the query's box shrunk by the inner margin per side). "
+        "ORACLE rows are upper bounds (the best of the k mapped points), not methods.", "",
     ]
     head = " | ".join(f"seed {s} seen / unseen" for s in seeds)
     lines += [f"| rule | {head} | mean seen | mean unseen | gain seen | gain unseen |",
@@ -163,6 +183,8 @@ def main(argv=None) -> int:
     ap.add_argument("--clips", type=int, default=6, help="memory clips per seen category (the affordance benchmark's 6)")
     ap.add_argument("--scenes", type=int, default=5, help="evaluation scenes per category")
     ap.add_argument("--ks", type=int, nargs="+", default=[3, 5, 10], help="k values to score (5 is the paper's)")
+    ap.add_argument("--inner-margins", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.15, 0.2],
+                    help="inner margins (fraction of the box per side) of the candidate in-box rule")
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3],
                     help="consensus_sigma values to score (fraction of the crop diagonal)")
     ap.add_argument("--work", default=str(HERE / "work" / "selection"), help="scratch folder (git-ignored)")
@@ -176,6 +198,8 @@ def main(argv=None) -> int:
         ap.error(f"--ks must include the paper's k = {PAPER_K} (every gain is measured against it)")
     if min(args.ks) < 1 or args.scenes < 1 or args.clips < 1 or min(args.sigmas) <= 0:
         ap.error("--ks, --scenes and --clips must be >= 1 and --sigmas > 0")
+    if not all(0 <= m < 0.5 for m in args.inner_margins):
+        ap.error("--inner-margins must be in [0, 0.5): a fraction of the box per side")
     held_out = HELD_OUT_SEED in args.seeds
     if held_out and len(args.seeds) > 1:
         ap.error(f"score the held-out seed {HELD_OUT_SEED} on its own, after a choice made on the tuning seeds")
@@ -193,7 +217,7 @@ def main(argv=None) -> int:
         "seeds": args.seeds,
         "seed_role": "held out" if held_out else "tuning",
         "machine": machine(),
-        "params": {"clips": args.clips, "scenes": args.scenes, "ks": args.ks, "sigmas": args.sigmas,
+        "params": {"clips": args.clips, "scenes": args.scenes, "ks": args.ks, "sigmas": args.sigmas, "inner_margins": args.inner_margins,
                    "paper_k": PAPER_K, "memory_detector": "builtin"},
         "summary": summarise(per_seed),
         "per_seed": per_seed,
