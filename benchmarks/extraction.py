@@ -55,13 +55,16 @@ GT_SUSPECT: list[str] = []
 PREVIOUS_DEFAULTS = {"postprocess": {"part_coverage": 0.5}, "clear_frame": {"sharpness_tolerance": 0.0}}
 # The built-in detector's and the skin step's defaults of the round before (``--compare-builtin`` builds the
 # built-in detector with these too, as ``builtin@previous``): {"detector": BuiltinDetectorConfig fields,
-# "build": BuildConfig parts}. Filled in with every default this round changed. (The skin-like round before
-# it, measured against its own predecessor: builtin 0.579 against 0.200 on seed 1, commit b1d460d.)
+# "build": BuildConfig parts}. Filled in with every default this round changed. (The rounds before, each
+# measured against its own predecessor: the skin-like round, builtin 0.579 against 0.200 on seed 1, commit
+# b1d460d; ``single_grasp_one_hand`` with the build defaults of PREVIOUS_DEFAULTS, 0.679 against 0.696 on
+# seed 1 and 0.733 against 0.594 on seed 0, commit 7812d49.)
 PREVIOUS_BUILTIN: dict = {
-    # the round before: a second hand region over the object could hold the grasp in some frames and the
-    # run's flicker split it (``single_grasp_one_hand``), and the build defaults of PREVIOUS_DEFAULTS
-    "detector": {"single_grasp_one_hand": False},
-    "build": PREVIOUS_DEFAULTS,
+    # the round before: the object at rest was bounded with the whole hand mask at the onset (a bare forearm
+    # passes for skin: ``hand_tip_px``), and the held part's colours were tested against the narrow ring
+    # around the hull only, at the object's ratio (``held_table_model``, ``held_colour_ratio``)
+    "detector": {"hand_tip_px": 0, "held_table_model": False, "held_colour_ratio": 1.5},
+    "build": {},
 }
 # A change to the built-in detector measured but not made a default (``--compare-candidate``, on by default
 # while it holds a field: the row ``builtin@candidate``, same run): "the largest reach" as the largest local

@@ -15,6 +15,43 @@ import numpy as np
 from abc_memory.detections.builtin_frame import HandRegion, disk, skin_mask
 
 
+def hand_tip(mask: np.ndarray, view: np.ndarray, length_px: int, margin_px: int) -> np.ndarray:
+    """The part of each piece of ``mask`` within ``length_px`` (8-connected steps) of its far end.
+
+    A piece that touches the border of ``view`` (the frame's pixels) or of the image enters the view
+    there (the arm); its far end is the pixel geodesically farthest from that entry. A piece that
+    touches no border is kept whole (a hand whose sleeve is not skin).
+    """
+    import cv2
+
+    h, w = mask.shape
+    edge = np.zeros((h, w), bool)
+    b = max(1, int(margin_px))
+    edge[:b, :] = edge[-b:, :] = True
+    edge[:, :b] = edge[:, -b:] = True
+    edge |= cv2.dilate((~view).astype(np.uint8), np.ones((2 * b + 1, 2 * b + 1), np.uint8)).astype(bool)
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    step = np.ones((3, 3), np.uint8)
+    out = np.zeros((h, w), bool)
+    for k in range(1, n):
+        piece = labels == k
+        reached = piece & edge
+        if not reached.any():
+            out |= piece
+            continue
+        dist = np.zeros((h, w), np.int32)
+        d = 0
+        while True:  # breadth-first distance from the entry, one dilation per step
+            ring = cv2.dilate(reached.astype(np.uint8), step).astype(bool) & piece & ~reached
+            if not ring.any():
+                break
+            d += 1
+            dist[ring] = d
+            reached |= ring
+        out |= piece & (dist >= d - length_px)
+    return out
+
+
 class ClipAnalysis:
     """Clip-level methods of the built-in detector (``self.config`` is its ``BuiltinDetectorConfig``)."""
 
@@ -432,7 +469,12 @@ class ClipAnalysis:
         cfg = self.config
         n = len(smalls)
         h, w = smalls[0].shape[:2]
-        at_onset = hmasks[onset].astype(np.uint8)
+        hand = hmasks[onset]
+        if cfg.hand_tip_px > 0 and hand.any():
+            view = cv2.warpPerspective(np.full((h, w), 255, np.uint8), homs[onset], (w, h), flags=cv2.INTER_NEAREST)
+            hand = hand_tip(hand, view > 0, cfg.hand_tip_px, cfg.border_margin_px + 1)
+        at_onset = hand.astype(np.uint8)
+        debug["hand"] = hand
         if not at_onset.any():
             return None
         near = cv2.dilate(at_onset, disk(2 * cfg.reference_clear_px + 1)).astype(bool)
@@ -506,7 +548,7 @@ class ClipAnalysis:
         debug.update(ref=ref, end=end, change=m > 0, cand=cand)
         if cand.sum() < cfg.min_held_area_frac * h * w:
             return None
-        seeds = cand | hmasks[onset]
+        seeds = cand | hand
         if cfg.use_hull:
             # the change outlines the object (a uniform object changes only along its edges): its convex
             # hull, with what the hand covers at the onset, holds the object and some table
@@ -545,11 +587,17 @@ class ClipAnalysis:
         if cfg.held_part_colours and model is not region:
             # the part the hand holds is under the hand at the end, so the rule above misses its colours:
             # under the hand at the onset, pixels of colours rare in the ring are object too
-            held = hmasks[onset] & region
+            held = hand & region
             if held.sum() >= 30:
                 d_held = np.bincount(code[held], minlength=nb) / held.sum()
-                d_ring0 = np.bincount(code[ring], minlength=nb) / ring.sum()
-                held_obj = held & (d_held > cfg.colour_ratio * d_ring0)[code]
+                d_table = np.bincount(code[ring], minlength=nb) / ring.sum()
+                if cfg.held_table_model:
+                    # the table under the hand can hold shapes that the narrow ring misses; the rest of the
+                    # table in view (unchanged, outside the hull) holds them too
+                    far = valid & ~region & ~ref_skin & ~cv2.dilate((m > 0).astype(np.uint8), disk(5)).astype(bool)
+                    if far.sum() >= 30:
+                        d_table = np.maximum(d_table, np.bincount(code[far], minlength=nb) / far.sum())
+                held_obj = held & (d_held > cfg.held_colour_ratio * d_table)[code]
                 # ... where the end frames do not show the same thing (the part moved or is still under
                 # the hand): table shapes the hand covered at the onset are back in view, unchanged
                 hidden = cv2.dilate(skin_end.astype(np.uint8), disk(5)).astype(bool)

@@ -202,6 +202,10 @@ class BuiltinDetectorConfig:
     #: the reference frame is the latest one before the onset whose hand lies farther than this (px,
     #: work resolution) from the hand at the onset
     reference_clear_px: int = 15
+    #: the hand at the onset is its tip: the pixels within this geodesic distance (px, work resolution)
+    #: of the mask's far end from where it enters the view (a bare forearm passes for skin, and the
+    #: object is at the fingers, not along the arm); 0: the whole mask
+    hand_tip_px: int = 30
     #: the object's footprint is what differs (``change_threshold``) between the reference frame and the
     #: median of the clip's last ``end_frames`` frames (the object has been moved), within
     #: ``search_px`` of the hand at the onset
@@ -223,6 +227,10 @@ class BuiltinDetectorConfig:
     #: ... plus, under the hand at the onset, pixels of colours rare in the ring that the end frames do
     #: not show unchanged (the held part, hidden under the hand at the end)
     held_part_colours: bool = True
+    #: ... rare against the ring and against the rest of the table in view (unchanged pixels outside the
+    #: hull; False: the ring only), by this factor (the hand's footprint is small and holds table too)
+    held_table_model: bool = True
+    held_colour_ratio: float = 3.0
     #: the object's colours are grown from the hull over connected pixels within this distance (px; 0: off)
     grow_px: int = 40
     #: holes in the object mask are filled

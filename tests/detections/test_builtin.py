@@ -250,13 +250,33 @@ def test_one_grasp_without_the_one_hand_rule_keeps_gaps_and_both_sides():
     assert _contact_runs(out, "left") == [6]
 
 
-@pytest.mark.xfail(strict=True, reason="known limit of the built-in detector: the object at rest is sought along "
-                   "the whole skin mask, so a bare forearm stretches its box (IoU about 0.58 before contact); a "
-                   "hand-tip bound fixed it but was not kept (see the README's built-in detector section)")
-def test_object_at_rest_is_bounded_by_the_hand_not_a_bare_forearm():
-    # a bare forearm is skin from the frame border to the hand: the object's box before the contact should
-    # be the object's, not one that runs up the forearm
+def test_hand_tip_keeps_the_fingers_end_of_an_arm_that_enters_the_view():
+    from abc_memory.detections.builtin_clip import hand_tip
+
+    h, w = 120, 200
+    view = np.ones((h, w), bool)
+    arm = np.zeros((h, w), bool)
+    arm[60:120, 90:110] = True  # the forearm, from the bottom border up
+    arm[40:60, 80:130] = True  # the hand at its end, bent to the right
+    loose = np.zeros((h, w), bool)
+    loose[10:20, 10:20] = True  # a hand whose sleeve is not skin: touches no border
+    tip = hand_tip(arm | loose, view, 30, 3)
+    assert tip[10:20, 10:20].all()  # kept whole
+    assert tip[40:60, 110:130].any() and not tip[90:120, 90:110].any()  # the far end, not the wrist
+    # the frame's own border counts as the view's edge (a registered mask ends there, not at the image's)
+    view[100:, :] = False
+    inner = arm & view
+    assert not hand_tip(inner, view, 30, 3)[85:100, 90:110].any()
+    assert hand_tip(arm, view, 0, 3).sum() < arm.sum()  # length 0: the farthest pixels only
+
+
+def test_object_at_rest_is_bounded_by_the_hand_tip_not_a_bare_forearm():
+    # a bare forearm is skin from the frame border to the hand: the object at rest is bounded with the
+    # hand's tip, so its box before the contact is the object's (the whole mask and the held part's colours
+    # against the ring only, the defaults of the round before, give a box that runs up the lift's path)
     frames, truth = grasp_clip(sleeve=SKIN_BGR)
-    dets = BuiltinDetector(BuiltinDetectorConfig()).detect(frames)
-    fit = [iou(dets[i].objects[0].box, truth[i]["object_box"]) if dets[i].objects else 0.0 for i in range(12)]
-    assert min(fit) > 0.9, fit
+    before = BuiltinDetectorConfig(hand_tip_px=0, held_table_model=False, held_colour_ratio=1.5)
+    for cfg, good in ((BuiltinDetectorConfig(), True), (before, False)):
+        dets = BuiltinDetector(cfg).detect(frames)
+        fit = [iou(dets[i].objects[0].box, truth[i]["object_box"]) if dets[i].objects else 0.0 for i in range(12)]
+        assert (min(fit) > 0.9) == good, fit
