@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     from runtime.query import QueryConfig
 
     sel_cfg = paper_config(QueryConfig())
-    if sel_cfg.selection == QueryConfig().selection:
+    if sel_cfg == QueryConfig():
         sel_cfg = QueryConfig(selection="consensus")
     res_sel = evaluate(ds, AffordanceQuery(store, config=sel_cfg), EvalConfig(seed=args.seed, top_k=(5,)))
     res_oracle = None
@@ -171,9 +171,10 @@ def main(argv=None) -> int:
         },
         "other_vote": main_figs(res_alt) | {"backend_id": res_alt["backend_id"], "vote": other},
         "default_vote": DefaultConfig().variant_vote,
-        "other_selection": main_figs(res_sel) | {"selection": sel_cfg.selection,
-                                                 "paper": sel_cfg.selection == paper_config(QueryConfig()).selection},
+        "other_selection": main_figs(res_sel) | {"selection": sel_cfg.selection, "in_box_margin": sel_cfg.in_box_margin,
+                                                 "paper": sel_cfg == paper_config(QueryConfig())},
         "default_selection": QueryConfig().selection,
+        "default_in_box_margin": QueryConfig().in_box_margin,
         "oracle_detections": None if res_oracle is None else (
             main_figs(res_oracle)
             | {"records": MemoryStore.open(oracle_root).count(), "detector": "jsonl (renderer-exact)"}),
@@ -240,7 +241,7 @@ def markdown(r: dict) -> str:
         rows_in.append((f"{r['method']}, {name} (`{o['backend_id']}`)", o))
     if "other_selection" in r:
         o = r["other_selection"]
-        name = ("the paper's selection (highest correspondence similarity)" if o["paper"]
+        name = ("the paper's selection (highest correspondence similarity among all k)" if o["paper"]
                 else f"selection `{o['selection']}` (not the paper's)")
         rows_in.append((f"{r['method']}, {name}", o))
     if r.get("oracle_detections"):
@@ -258,11 +259,15 @@ def markdown(r: dict) -> str:
              f"{ci(cen, 'seen')}, unseen {ci(cen, 'unseen')}. Rows of the same run score the same images, so "
              "their differences are less noisy than these intervals suggest, but a gap of one or two images "
              "(0.02-0.05) is within the noise of the scene sample."]
+    margin = r.get("default_in_box_margin")
     rows += ["", f"Default selection among the k memories: `{r.get('default_selection', 'similarity')}` "
              "(`QueryConfig.selection`: `consensus` answers with the mapped point the other memories' points, "
              "weighted by their similarity, support most; `similarity`, the paper's, with the memory of the "
-             "highest correspondence similarity). "
-             f"Default vote: `{r.get('default_vote', 'object')}`. The second row is the same backend with the "
+             "highest correspondence similarity)"
+             + (f", among the memories whose mapped point lies inside the query box less {margin:g} of it per "
+                "side (`QueryConfig.in_box_margin`, not the paper's; all k when none does). " if margin is not None
+                else ". ")
+             + f"Default vote: `{r.get('default_vote', 'object')}`. The second row is the same backend with the "
              "other vote: `points` (the paper) scores the 8 variants, and reports the similarity that ranks the "
              "memories, on the 5 contact points only; `object` on the points plus a grid over the whole source "
              "object (`DefaultConfig.variant_vote`, `similarity_of`).", "", "Top-k ablation (SR seen / unseen / all):",

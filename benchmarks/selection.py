@@ -3,16 +3,15 @@
 The query maps each of its k retrieved memories' contact points onto the target and answers with one of
 them (``runtime/query.py``): the paper's rule takes the memory of the highest correspondence similarity;
 ``consensus`` (a switch, not the paper's) takes the mapped point the others support most, within
-``consensus_sigma`` of the crop diagonal. The affordance benchmark reports one alternative beside its
+``consensus_sigma`` of the crop diagonal; ``in_box_margin`` (the default, not the paper's) applies either rule
+only among the memories whose mapped point lies inside the query's box shrunk by that share per side. The affordance benchmark reports one alternative beside its
 headline; this study scores a grid of rules and k from the same mapped points, so that a default can be
 chosen on tuning seeds and then checked once on the held-out seed with ``benchmarks/affordance.py``.
 
 Per seed: the affordance benchmark's memory clips (6 per seen category, rendered once and shared with it)
 built with the built-in detector, and its evaluation scenes (same seeds, so the same instances). Each scene
 is queried once with the largest k; each rule's answer for a smaller k is its choice among the first k
-memories (:func:`runtime.query.choose_among_first`, the query's own selection code). Rows named CANDIDATE
-are rules not in the query yet, written here to be measured before they go in (:func:`in_box_choice`:
-the paper's rule among the memories whose mapped point falls inside the query's box). Beside the rules, in
+memories (:func:`runtime.query.choose_among_first`, the query's own selection code). Beside the rules, in
 the same run: the box centre (the floor the goals are measured against) and the best of the k mapped
 points, an ORACLE upper bound that no rule can pass. Differences are against the paper's rule at the
 paper's k = 5, per seed, with their mean and standard error over the seeds.
@@ -38,26 +37,18 @@ HELD_OUT_SEED = 1
 PAPER_K = 5
 
 
-def rules(sigmas) -> dict:
-    """Rule name -> QueryConfig overrides (the paper's rule first)."""
-    out = {"similarity (paper)": {"selection": "similarity"}}
+def rules(sigmas, inner_margins=(), default_margin=None) -> dict:
+    """Rule name -> QueryConfig overrides (the paper's rule first: every k memory, the highest similarity);
+    then consensus among all k per sigma, then the paper's rule among the in-box memories per inner margin
+    (the query's default margin named so)."""
+    out = {"similarity (paper)": {"selection": "similarity", "in_box_margin": None}}
     for s in sigmas:
-        out[f"consensus sigma={s:g}"] = {"selection": "consensus", "consensus_sigma": float(s)}
+        out[f"consensus sigma={s:g}"] = {"selection": "consensus", "consensus_sigma": float(s), "in_box_margin": None}
+    for m in inner_margins:
+        name = f"in box, inner margin {m:g}" + (" (default)" if default_margin is not None
+                                                 and math.isclose(m, default_margin) else "")
+        out[name] = {"selection": "similarity", "in_box_margin": float(m)}
     return out
-
-
-def in_box_choice(answer, k: int, inner: float) -> int:
-    """A candidate rule, not in the query yet: the paper's rule among the first ``k`` memories whose mapped
-    point lies inside the query's object box shrunk by ``inner`` of its width and height per side (all
-    ``k`` when none does). The query is given the object's box, so a point outside it, or on its rim, is
-    off the object or at the edge of what the box holds."""
-    x1, y1, x2, y2 = answer.box
-    dx, dy = inner * (x2 - x1), inner * (y2 - y1)
-    first = answer.memories[: max(1, k)]
-    inside = [i for i, m in enumerate(first)
-              if x1 + dx <= m.mapped_point[0] <= x2 - dx and y1 + dy <= m.mapped_point[1] <= y2 - dy]
-    pool = inside or list(range(len(first)))
-    return max(pool, key=lambda i: first[i].correspondence_similarity)
 
 
 def _success(point, scale, heat) -> float:
@@ -96,7 +87,7 @@ def score_seed(seed: int, args, work: Path) -> dict:
     store = MemoryStore.open(store_root)
     query = AffordanceQuery(store)
     kmax = max(args.ks)
-    table = rules(args.sigmas)
+    table = rules(args.sigmas, args.inner_margins, QueryConfig().in_box_margin)
     configs = {name: QueryConfig(**kw) for name, kw in table.items()}
     per_scene = []
     for sample in open_dataset(scenes / "agd20k").samples:
@@ -110,9 +101,6 @@ def score_seed(seed: int, args, work: Path) -> dict:
             for name, cfg in configs.items():
                 _, p = choose_among_first(ans, k, cfg)
                 row["sr"][f"{name} k={k}"] = _success(p, scale, heat)
-            for inner in args.inner_margins:
-                i = in_box_choice(ans, k, inner)
-                row["sr"][f"CANDIDATE in box, inner margin {inner:g} k={k}"] = mem_sr[i]
             row["sr"][f"ORACLE best of k={k}"] = max(mem_sr[:k]) if mem_sr else 0.0
         x1, y1, x2, y2 = ans.box
         row["sr"]["box centre"] = _success(((x1 + x2) / 2, (y1 + y2) / 2), scale, heat)
@@ -152,9 +140,9 @@ def markdown(r: dict) -> str:
         f"(records per seed: {', '.join(str(s['records']) for s in r['per_seed'])}); scenes: "
         f"{r['params']['scenes']} per category. Each scene queried once at k = {max(r['params']['ks'])}; every "
         "rule below chooses among the same mapped points. Gain: SR minus the paper's rule at k = 5, mean over "
-        "the seeds +- its standard error. CANDIDATE rows are rules not in the query yet (the paper's rule among "
-        "the memories whose mapped point lies inside the query's box shrunk by the inner margin per side). "
-        "ORACLE rows are upper bounds (the best of the k mapped points), not methods.", "",
+        "the seeds +- its standard error. In-box rows: the paper's rule among the memories whose mapped point "
+        "lies inside the query's box shrunk by the inner margin per side (`QueryConfig.in_box_margin`; all k "
+        "when none does). ORACLE rows are upper bounds (the best of the k mapped points), not methods.", "",
     ]
     head = " | ".join(f"seed {s} seen / unseen" for s in seeds)
     lines += [f"| rule | {head} | mean seen | mean unseen | gain seen | gain unseen |",
@@ -184,7 +172,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", type=int, default=5, help="evaluation scenes per category")
     ap.add_argument("--ks", type=int, nargs="+", default=[3, 5, 10], help="k values to score (5 is the paper's)")
     ap.add_argument("--inner-margins", type=float, nargs="+", default=[0.0, 0.05, 0.1, 0.15, 0.2],
-                    help="inner margins (fraction of the box per side) of the candidate in-box rule")
+                    help="inner margins (fraction of the box per side) of the in-box rule (QueryConfig.in_box_margin)")
     ap.add_argument("--sigmas", type=float, nargs="+", default=[0.05, 0.1, 0.2, 0.3],
                     help="consensus_sigma values to score (fraction of the crop diagonal)")
     ap.add_argument("--work", default=str(HERE / "work" / "selection"), help="scratch folder (git-ignored)")

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
 import numpy as np
@@ -41,6 +41,10 @@ class QueryConfig:
         "selection": "the memory with the highest correspondence similarity",
         "snap_to_mask": "false (the switch is not in the paper)",
     }
+    DIFFERS: ClassVar[dict[str, str]] = {
+        "in_box_margin": "none: the highest correspondence similarity among all k, wherever its point lands",
+    }
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"in_box_margin": None}
 
     top_k: int = 5  # memories retrieved (the paper's Table 4 picks k = 5)
     crop_margin: float = 0.1  # box grown by this fraction per side: the memory crops' margin (PostprocessConfig)
@@ -55,6 +59,13 @@ class QueryConfig:
     # reports consensus in the same run. consensus_sigma was not tuned.
     selection: str = "similarity"
     consensus_sigma: float = 0.1
+    # Not the paper's: the rule above picks among the k memories whose mapped point lies inside the query's
+    # box shrunk by this share of its width and height per side (among all k when none does); None: among
+    # all k, the paper's. The query is given the object's box, so a point outside it, or on its rim, is off
+    # the object. Chosen on benchmarks/selection.py's tuning seeds 0/3/4 (k = 5, built-in memory): 0.1 gave
+    # SR +0.059 +- 0.027 seen, +0.076 +- 0.050 unseen over the paper's rule, below it on no seed; the
+    # affordance benchmark reports the paper's rule beside it in the same run.
+    in_box_margin: float | None = 0.1
     workers: int = 2  # threads mapping the k memories (backends without map_many); the answer does not depend on it
 
     def __post_init__(self):
@@ -62,6 +73,8 @@ class QueryConfig:
             raise ValueError(f"QueryConfig.selection must be one of {SELECTIONS}, got {self.selection!r}")
         if self.top_k < 1 or self.workers < 1:
             raise ValueError("QueryConfig.top_k and workers must be >= 1")
+        if self.in_box_margin is not None and not 0.0 <= self.in_box_margin < 0.5:
+            raise ValueError(f"QueryConfig.in_box_margin must be None or in [0, 0.5), got {self.in_box_margin!r}")
 
 
 SELECTIONS = ("similarity", "consensus")
@@ -374,7 +387,7 @@ class AffordanceQuery:
                 )
             )
         t3 = time.perf_counter()
-        chosen = select(memories, self.config, math.hypot(cx2 - cx1, cy2 - cy1))
+        chosen = select(memories, self.config, math.hypot(cx2 - cx1, cy2 - cy1), box)
         point = memories[chosen].mapped_point
         if self.config.snap_to_mask and mask_arr is not None:
             point = snap_to_mask(point, mask_arr)
@@ -406,8 +419,12 @@ def snap_to_mask(point, mask) -> tuple[float, float]:
     return (float(xs[i]), float(ys[i]))
 
 
-def select(memories: list[RetrievedMemory], config: QueryConfig, crop_diagonal: float) -> int:
-    """Index of the memory whose mapped point answers (``config.selection``)."""
+def select(memories: list[RetrievedMemory], config: QueryConfig, crop_diagonal: float, box=None) -> int:
+    """Index of the memory whose mapped point answers: ``config.selection`` among the memories whose point
+    lies inside ``box`` shrunk by ``config.in_box_margin`` per side (all when none does, or no margin)."""
+    pool = in_box(memories, box, config.in_box_margin)
+    if len(pool) < len(memories):
+        return pool[select([memories[i] for i in pool], replace(config, in_box_margin=None), crop_diagonal)]
     sims = np.array([m.correspondence_similarity for m in memories], dtype=np.float64)
     if config.selection == "similarity" or len(memories) == 1:
         return int(np.argmax(sims))
@@ -416,6 +433,19 @@ def select(memories: list[RetrievedMemory], config: QueryConfig, crop_diagonal: 
     sigma = max(1e-6, config.consensus_sigma * crop_diagonal)
     support = (np.exp(-d2 / (2 * sigma**2)) * np.clip(sims, 0, None)[None, :]).sum(axis=1)
     return int(np.argmax(support))
+
+
+def in_box(memories: list[RetrievedMemory], box, margin: float | None) -> list[int]:
+    """Indices of the memories whose mapped point lies inside ``box`` shrunk by ``margin`` of its width and
+    height per side; every index when ``box`` or ``margin`` is None or no point lies inside."""
+    every = list(range(len(memories)))
+    if box is None or margin is None:
+        return every
+    x1, y1, x2, y2 = (float(v) for v in box)
+    dx, dy = margin * (x2 - x1), margin * (y2 - y1)
+    inside = [i for i, m in enumerate(memories)
+              if x1 + dx <= m.mapped_point[0] <= x2 - dx and y1 + dy <= m.mapped_point[1] <= y2 - dy]
+    return inside or every
 
 
 def choose_among_first(answer: AffordanceAnswer, k: int, config: QueryConfig | None = None
@@ -428,5 +458,5 @@ def choose_among_first(answer: AffordanceAnswer, k: int, config: QueryConfig | N
     """
     sub = answer.memories[: max(1, k)]
     x1, y1, x2, y2 = answer.crop_box
-    i = select(sub, config or QueryConfig(), math.hypot(x2 - x1, y2 - y1))
+    i = select(sub, config or QueryConfig(), math.hypot(x2 - x1, y2 - y1), answer.box)
     return i, sub[i].mapped_point

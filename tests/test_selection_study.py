@@ -38,23 +38,10 @@ def test_one_seed_has_no_standard_error_and_the_table_shows_only_the_gain():
     assert f"| {OTHER} | 0.750 / 0.750 | 0.750 | 0.750 | +0.250 | +0.250 |" in md
 
 
-def test_rules_start_with_the_papers_and_name_each_sigma():
-    assert list(selection.rules([0.1, 0.3])) == ["similarity (paper)", "consensus sigma=0.1", "consensus sigma=0.3"]
-    assert selection.rules([0.3])["consensus sigma=0.3"] == {"selection": "consensus", "consensus_sigma": 0.3}
-
-
-def test_in_box_rule_takes_the_best_similarity_among_points_inside_the_shrunk_box_else_among_all():
-    from types import SimpleNamespace as NS
-
-    def answer(*mems):
-        return NS(box=(0.0, 0.0, 100.0, 100.0),
-                  memories=[NS(mapped_point=p, correspondence_similarity=s) for p, s in mems])
-
-    # the most similar memory maps onto the box's rim: the rule takes the best one inside
-    a = answer(((2.0, 50.0), 0.9), ((50.0, 50.0), 0.6), ((60.0, 40.0), 0.7))
-    assert selection.in_box_choice(a, 3, 0.0) == 0  # on the rim is inside the box itself
-    assert selection.in_box_choice(a, 3, 0.1) == 2  # ... but not inside the box less 10 % per side
-    assert selection.in_box_choice(a, 2, 0.1) == 1  # only the first k count
-    # none inside: the paper's rule over all k
-    b = answer(((2.0, 50.0), 0.5), ((99.0, 99.0), 0.8))
-    assert selection.in_box_choice(b, 2, 0.1) == 1
+def test_rules_start_with_the_papers_and_name_each_sigma_and_margin():
+    table = selection.rules([0.1, 0.3], [0.0, 0.1], default_margin=0.1)
+    assert list(table) == ["similarity (paper)", "consensus sigma=0.1", "consensus sigma=0.3",
+                           "in box, inner margin 0", "in box, inner margin 0.1 (default)"]
+    assert table["similarity (paper)"] == {"selection": "similarity", "in_box_margin": None}
+    assert table["consensus sigma=0.3"] == {"selection": "consensus", "consensus_sigma": 0.3, "in_box_margin": None}
+    assert table["in box, inner margin 0"] == {"selection": "similarity", "in_box_margin": 0.0}

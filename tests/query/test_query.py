@@ -194,3 +194,44 @@ def test_consensus_selection():
     assert select(mems[:1], QueryConfig(selection="consensus"), 100.0) == 0
     with pytest.raises(ValueError, match="selection"):
         QueryConfig(selection="vote")
+
+
+def test_in_box_selection_takes_the_best_similarity_among_points_inside_the_shrunk_box_else_among_all():
+    from abc_memory.config import paper_config
+    from runtime.query import RetrievedMemory, select
+
+    def mem(pt, sim):
+        return RetrievedMemory("i", "c", 0.5, sim, pt, np.zeros((5, 2)), np.zeros((5, 2)))
+
+    box = (0.0, 0.0, 100.0, 100.0)
+    # the most similar memory maps onto the box's rim: the default takes the best one inside
+    mems = [mem((2.0, 50.0), 0.9), mem((50.0, 50.0), 0.6), mem((60.0, 40.0), 0.7)]
+    assert QueryConfig().in_box_margin == 0.1 and paper_config(QueryConfig()).in_box_margin is None
+    assert select(mems, QueryConfig(), 100.0, box) == 2  # not inside the box less 10 % per side
+    assert select(mems, QueryConfig(in_box_margin=0.0), 100.0, box) == 0  # on the rim is inside the box itself
+    assert select(mems, paper_config(QueryConfig()), 100.0, box) == 0  # the paper's: all k, wherever they land
+    assert select(mems[:2], QueryConfig(), 100.0, box) == 1
+    # consensus applies among the inside points only
+    assert select(mems, QueryConfig(selection="consensus"), 100.0, box) in (1, 2)
+    # none inside: the rule over all k
+    assert select([mem((2.0, 50.0), 0.5), mem((99.0, 99.0), 0.8)], QueryConfig(), 100.0, box) == 1
+    with pytest.raises(ValueError, match="in_box_margin"):
+        QueryConfig(in_box_margin=0.5)
+
+
+def test_the_default_query_answers_inside_the_box_where_the_papers_rule_lands_on_its_rim(fake_store):
+    from abc_memory.config import paper_config
+
+    img, box = scene_with(object_image(body=(150, 60, 60), size=(60, 40)))
+    ans = make_query(fake_store).query(img, box=box, k=5)
+    paper_i, _ = choose_among_first(ans, 5, paper_config(QueryConfig()))
+    i, pt = choose_among_first(ans, 5, QueryConfig())
+    assert (i, pt) == (ans.chosen, ans.point)
+    x1, y1, x2, y2 = ans.box
+    dx, dy = 0.1 * (x2 - x1), 0.1 * (y2 - y1)
+    inside = [x1 + dx <= m.mapped_point[0] <= x2 - dx and y1 + dy <= m.mapped_point[1] <= y2 - dy
+              for m in ans.memories]
+    if any(inside):
+        assert inside[i]
+    sims = [m.correspondence_similarity for m in ans.memories]
+    assert sims[paper_i] == max(sims)
