@@ -71,7 +71,9 @@ PREVIOUS_BUILTIN: dict = {
 # maximum of the hand-mask change, not the largest change of any frame (the falling edge after a hand that
 # enters far into the view at once; then no reach is found and the clip falls back to the object's motion).
 # On tuning seed 0 it found 3 more grasps (yield 0.83 -> 0.92), all three with a wrong object box (the arm, or
-# the table next to the object), so hits per event stayed 22 of 36 and the hit rate per record fell.
+# the table next to the object), so hits per event stayed 22 of 36 and the hit rate per record fell. With the
+# hand-tip bound (0939c4a) it finds 2 more hits on seed 0 (25 of 36 events against 23, yield 0.81 -> 0.89) at
+# a per-record rate of 0.781 against 0.793: not re-decided (its held-out row has been seen since).
 CANDIDATE_BUILTIN: dict = {"reach_top_of_peaks": True}
 # The skin step's defaults before the skin-like round, for the precomputed detectors (``--compare-gate``, on by
 # default: the rows ``<detector>@gate-off``, same run): the occlusion gate is a changed default.
