@@ -421,15 +421,7 @@ class BuiltinDetector(ClipAnalysis):
             last = H if H is not None else last
             filled.append(last)
         hmasks = self._registered_hands(hands, filled, w, h)
-        # the strongest reach first; a rest next to which nothing was moved is no grasp (a hand that
-        # enters the view and waits), then the next reach is tried
-        obj0, reach, onset = None, 0, 0
-        for cand_reach, cand_onset in self._reach_candidates(hands, hmasks, w, h)[: max(1, cfg.max_reaches)]:
-            obj0 = self._rest_object(smalls, skins, filled, hmasks, cand_onset)
-            if obj0 is not None and obj0.sum() >= cfg.min_moved_area_frac * h * w:
-                reach, onset = cand_reach, cand_onset
-                break
-            obj0 = None
+        obj0, reach, onset = self._choose_rest(smalls, skins, filled, hands, hmasks)
         if obj0 is None:
             return None
         # the side: where the single hand waits before its reach (a right hand enters and waits on the
@@ -471,6 +463,37 @@ class BuiltinDetector(ClipAnalysis):
         if cfg.single_grasp:
             out = self._first_run_only(out)
         return out
+
+    def _choose_rest(self, smalls, skins, filled, hands, hmasks):
+        """``(object at rest, reach, rest onset)`` of the grasp, ``(None, 0, 0)`` when none is found."""
+        cfg = self.config
+        h, w = smalls[0].shape[:2]
+        if cfg.rest_choice not in ("first", "tip_change"):
+            raise ValueError(f"rest_choice must be 'first' or 'tip_change', got {cfg.rest_choice!r}")
+        cands = self._reach_candidates(hands, hmasks, w, h)[: max(1, cfg.max_reaches)]
+        if cfg.rest_choice == "tip_change":
+            # every candidate's object; the grasp is the rest whose hand tip covers the largest share of
+            # what changed between the reference frame and the end (the object's old place is under the
+            # fingers), not a pause short of the object (table under the tip, unchanged) nor the rest
+            # after the lift (skin at the end there: left out of the change)
+            best, best_score = (None, 0, 0), -1.0
+            for cand_reach, cand_onset in cands:
+                dbg: dict = {}
+                obj = self._rest_object(smalls, skins, filled, hmasks, cand_onset, debug=dbg)
+                if obj is None or obj.sum() < cfg.min_moved_area_frac * h * w:
+                    continue
+                tip = dbg["hand"]
+                score = float((tip & dbg["change"]).sum()) / max(1, int(tip.sum()))
+                if score > best_score + cfg.rest_choice_margin:
+                    best, best_score = (obj, cand_reach, cand_onset), score
+            return best
+        # the strongest reach first; a rest next to which nothing was moved is no grasp (a hand that
+        # enters the view and waits), then the next reach is tried
+        for cand_reach, cand_onset in cands:
+            obj0 = self._rest_object(smalls, skins, filled, hmasks, cand_onset)
+            if obj0 is not None and obj0.sum() >= cfg.min_moved_area_frac * h * w:
+                return obj0, cand_reach, cand_onset
+        return None, 0, 0
 
     def _first_run_only(self, out: dict[int, FrameDetections]) -> dict[int, FrameDetections]:
         """Contact only in the first run of contact frames (gaps of ``single_grasp_gap`` frames bridged):

@@ -185,7 +185,7 @@ class BuiltinDetectorConfig:
     min_reach_change: float = 0.2
     #: other local maxima of the change reaching this share of the largest are reaches too; they are
     #: tried, strongest first (at most ``max_reaches``), until one ends next to an object that was moved
-    reach_rel: float = 0.7
+    reach_rel: float = 0.5
     #: True: "the largest" is the largest local maximum. Right after the hand comes into view its mask
     #: changes the most, on a falling edge that is no reach (a hand that enters far into the view at once);
     #: measured against it the real reach falls short of ``reach_rel`` and no reach is found (the clip falls
@@ -193,11 +193,16 @@ class BuiltinDetectorConfig:
     #: found for those clips is right: on tuning seed 0 it gave 3 more grasps, each with a wrong object box
     #: (benchmarks/extraction.py, row ``builtin@candidate``)
     reach_top_of_peaks: bool = False
-    max_reaches: int = 3
+    max_reaches: int = 6
     #: the reaches are tried earliest first (``"first"``: a grasp comes before the object moves, and the
     #: hand's rest after it has moved the object also ends next to a moved object) or strongest first
     #: (``"strongest"``)
     reach_order: str = "first"
+    #: which of the candidate rests is the grasp: ``"first"`` (the first, in ``reach_order``, next to which
+    #: something was moved) or ``"tip_change"`` (of those, the one whose hand tip covers the largest share
+    #: of pixels that changed between the reference frame and the end, by more than ``rest_choice_margin``)
+    rest_choice: str = "tip_change"
+    rest_choice_margin: float = 0.0
     # --- the object at rest (with a rest onset): seen in a reference frame before the hand reaches it
     #: the reference frame is the latest one before the onset whose hand lies farther than this (px,
     #: work resolution) from the hand at the onset

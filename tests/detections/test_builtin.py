@@ -162,8 +162,11 @@ def test_reach_after_a_hand_that_enters_far_into_the_view():
     hands = _hands_of(masks)
     new = BuiltinDetector(BuiltinDetectorConfig(reach_top_of_peaks=True))._rest_onset(hands, masks, 120, 90)
     assert new is not None and 15 <= new <= 17
-    # the default measures the reach against the entry's edge: the reach falls short and none is found
-    assert BuiltinDetector()._rest_onset(hands, masks, 120, 90) is None
+    # measured against the entry's edge, the reach falls short of reach_rel 0.7 and none is found; the
+    # default's 0.5 finds it
+    assert BuiltinDetector(BuiltinDetectorConfig(reach_rel=0.7))._rest_onset(hands, masks, 120, 90) is None
+    found = BuiltinDetector()._rest_onset(hands, masks, 120, 90)
+    assert found is not None and 15 <= found <= 17
 
 
 def test_rest_onset_off_uses_motion_rules():
