@@ -60,10 +60,11 @@ PREVIOUS_DEFAULTS = {"postprocess": {"part_coverage": 0.5}, "clear_frame": {"sha
 # b1d460d; ``single_grasp_one_hand`` with the build defaults of PREVIOUS_DEFAULTS, 0.679 against 0.696 on
 # seed 1 and 0.733 against 0.594 on seed 0, commit 7812d49.)
 PREVIOUS_BUILTIN: dict = {
-    # the round before: the object at rest was bounded with the whole hand mask at the onset (a bare forearm
-    # passes for skin: ``hand_tip_px``), and the held part's colours were tested against the narrow ring
-    # around the hull only, at the object's ratio (``held_table_model``, ``held_colour_ratio``)
-    "detector": {"hand_tip_px": 0, "held_table_model": False, "held_colour_ratio": 1.5},
+    # the round before: of the reaches of at least 0.7 of the largest (at most 3), the first whose rest had a
+    # moved object next to it was the grasp (``reach_rel``, ``max_reaches``, ``rest_choice``); a pause short
+    # of the object, or the rest after the lift, passed for it. (The round before that, measured the same way
+    # at 0939c4a: the hand-tip bound, ``hand_tip_px`` 0 and the held part's colours against the ring only.)
+    "detector": {"reach_rel": 0.7, "max_reaches": 3, "rest_choice": "first"},
     "build": {},
 }
 # A change to the built-in detector measured but not made a default (``--compare-candidate``, on by default
@@ -73,7 +74,8 @@ PREVIOUS_BUILTIN: dict = {
 # On tuning seed 0 it found 3 more grasps (yield 0.83 -> 0.92), all three with a wrong object box (the arm, or
 # the table next to the object), so hits per event stayed 22 of 36 and the hit rate per record fell. With the
 # hand-tip bound (0939c4a) it finds 2 more hits on seed 0 (25 of 36 events against 23, yield 0.81 -> 0.89) at
-# a per-record rate of 0.781 against 0.793: not re-decided (its held-out row has been seen since).
+# a per-record rate of 0.781 against 0.793: not re-decided (its held-out row has been seen since). Since the
+# rest choice (``rest_choice``, e46fbc5) the row is that change on top of the new defaults.
 CANDIDATE_BUILTIN: dict = {"reach_top_of_peaks": True}
 # The skin step's defaults before the skin-like round, for the precomputed detectors (``--compare-gate``, on by
 # default: the rows ``<detector>@gate-off``, same run): the occlusion gate is a changed default.
