@@ -283,3 +283,31 @@ def test_object_at_rest_is_bounded_by_the_hand_tip_not_a_bare_forearm():
         dets = BuiltinDetector(cfg).detect(frames)
         fit = [iou(dets[i].objects[0].box, truth[i]["object_box"]) if dets[i].objects else 0.0 for i in range(12)]
         assert (min(fit) > 0.9) == good, fit
+
+
+def test_rest_choice_takes_the_rest_whose_tip_covers_the_change(monkeypatch):
+    # two candidate rests with an object next to each: a pause short of the object (the tip over unchanged
+    # table) and the grasp (the tip over the object's old place, changed by the end)
+    h, w = 40, 60
+    change = np.zeros((h, w), bool)
+    change[10:20, 30:40] = True
+    tips = {5: np.zeros((h, w), bool), 9: np.zeros((h, w), bool)}
+    tips[5][22:26, 20:24] = True  # short of the object
+    tips[9][14:18, 28:32] = True  # half on it
+    obj = np.zeros((h, w), bool)
+    obj[10:20, 30:40] = True
+
+    def rest_object(self, smalls, skins, homs, hmasks, onset, debug=None):
+        if debug is not None:
+            debug.update(hand=tips[onset], change=change)
+        return obj
+
+    monkeypatch.setattr(BuiltinDetector, "_reach_candidates", lambda self, hands, masks, w, h: [(2, 5), (7, 9)])
+    monkeypatch.setattr(BuiltinDetector, "_rest_object", rest_object)
+    smalls = [np.zeros((h, w, 3), np.uint8)] * 12
+    chosen = BuiltinDetector(BuiltinDetectorConfig(rest_choice="tip_change"))._choose_rest(smalls, [], [], [], [])
+    assert chosen[1:] == (7, 9)
+    first = BuiltinDetector(BuiltinDetectorConfig(rest_choice="first"))._choose_rest(smalls, [], [], [], [])
+    assert first[1:] == (2, 5)
+    with pytest.raises(ValueError, match="rest_choice"):
+        BuiltinDetector(BuiltinDetectorConfig(rest_choice="nearest"))._choose_rest(smalls, [], [], [], [])
