@@ -54,9 +54,12 @@ Clip level (``detect``; tried first, the per-frame and moved-object paths below 
   change of the registered hand mask (XOR over union, mean over ``reach_window``) among frames whose
   hands are clear of the frame border (a hand entering the view changes a lot too); the onset is the
   first frame after it from which the mask changes by less than ``max(rest_change, rest_frac * reach)``
-  over the next ``rest_span`` frames. If no moved
-  object is found next to the hand there (a hand that enters mid-view and waits), the next strongest
-  reach (``reach_rel``, ``max_reaches``) is tried.
+  over the next ``rest_span`` frames. Every local maximum of at least ``reach_rel`` of the largest is a
+  candidate reach (at most ``max_reaches``, in ``reach_order``); of their rests with a moved object next
+  to the hand, the grasp is the one whose hand tip covers the largest share of the pixels that changed
+  between the reference frame and the end (``rest_choice = "tip_change"``: not a pause short of the
+  object, nor the rest after the lift), or the first (``"first"``; a hand that enters mid-view and waits
+  has no moved object next to it).
 * **The held object at rest**: a *reference frame* before the onset whose hand is at least
   ``reference_clear_px`` from the hand at the onset (the object is in view, unoccluded), against the
   median of the clip's last ``end_frames`` frames, at least ``end_gap_frames`` after the onset (the object
@@ -90,7 +93,7 @@ arm's skin (its box grows towards the border). Scores are heuristic confidences
 (hands: 0.5 + half the skin fill ratio of the box, so every skin hand above the area floor passes the
 usual 0.5 threshold; objects: smoothness / fixed 0.9 on the clip path), not probabilities.
 Clip path limits: it reports one object, the one the hand takes (other objects on the table are not
-reported); one grasp per clip (the first rest after the largest reach); the onset rule assumes the hand
+reported); one grasp per clip (one rest of those after the candidate reaches, see ``rest_choice``); the onset rule assumes the hand
 holds still when it touches (a hand that grabs in passing, or a hand that pauses in mid-air after its
 reach, gives a wrong onset: on the synthetic clips the onset is typically 1-4 frames early); the object
 must have been moved by the clip's end, and be larger than ``min_moved_area_frac`` (else the fallback

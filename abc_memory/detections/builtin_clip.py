@@ -400,13 +400,13 @@ class ClipAnalysis:
         return self._reach_and_rest(hands, masks, w, h)[1]
 
     def _reach_and_rest(self, hands, masks, w: int, h: int) -> tuple[int | None, int | None]:
-        """``(reach frame, rest onset)`` of the strongest reach; see :meth:`_rest_onset`."""
+        """``(reach frame, rest onset)`` of the first candidate reach (``reach_order``); see :meth:`_rest_onset`."""
         cands = self._reach_candidates(hands, masks, w, h)
         return cands[0] if cands else (None, None)
 
     def _reach_candidates(self, hands, masks, w: int, h: int) -> list[tuple[int, int]]:
-        """``(reach, rest onset)`` pairs, strongest reach first: local maxima of the hand-mask change of at
-        least ``reach_rel`` of the largest, each with the first rest after it."""
+        """``(reach, rest onset)`` pairs in ``reach_order``: local maxima of the hand-mask change of at least
+        ``reach_rel`` of the largest, each with the first rest after it."""
         cfg = self.config
         n = len(hands)
         b = cfg.border_margin_px

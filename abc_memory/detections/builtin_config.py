@@ -183,8 +183,8 @@ class BuiltinDetectorConfig:
     enter_depth_px: int = 40
     #: a reach weaker than this (XOR over union) is no reach: fall back to the object's motion onset
     min_reach_change: float = 0.2
-    #: other local maxima of the change reaching this share of the largest are reaches too; they are
-    #: tried, strongest first (at most ``max_reaches``), until one ends next to an object that was moved
+    #: other local maxima of the change reaching this share of the largest are reaches too (at most
+    #: ``max_reaches``, in ``reach_order``); ``rest_choice`` picks the grasp among their rests
     reach_rel: float = 0.5
     #: True: "the largest" is the largest local maximum. Right after the hand comes into view its mask
     #: changes the most, on a falling edge that is no reach (a hand that enters far into the view at once);
@@ -194,9 +194,9 @@ class BuiltinDetectorConfig:
     #: (benchmarks/extraction.py, row ``builtin@candidate``)
     reach_top_of_peaks: bool = False
     max_reaches: int = 6
-    #: the reaches are tried earliest first (``"first"``: a grasp comes before the object moves, and the
+    #: the reaches are taken earliest first (``"first"``: a grasp comes before the object moves, and the
     #: hand's rest after it has moved the object also ends next to a moved object) or strongest first
-    #: (``"strongest"``)
+    #: (``"strongest"``); with ``rest_choice = "tip_change"`` the order only breaks ties
     reach_order: str = "first"
     #: which of the candidate rests is the grasp: ``"first"`` (the first, in ``reach_order``, next to which
     #: something was moved) or ``"tip_change"`` (of those, the one whose hand tip covers the largest share
