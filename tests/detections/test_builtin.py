@@ -286,28 +286,35 @@ def test_object_at_rest_is_bounded_by_the_hand_tip_not_a_bare_forearm():
 
 
 def test_rest_choice_takes_the_rest_whose_tip_covers_the_change(monkeypatch):
-    # two candidate rests with an object next to each: a pause short of the object (the tip over unchanged
-    # table) and the grasp (the tip over the object's old place, changed by the end)
+    # four candidate rests: a pause short of the object (the tip over unchanged table), one with no object
+    # found, the grasp (half the tip over the object's old place, changed by the end), and a large tip that
+    # covers more changed pixels than the grasp's but a smaller share of itself
     h, w = 40, 60
     change = np.zeros((h, w), bool)
     change[10:20, 30:40] = True
-    tips = {5: np.zeros((h, w), bool), 9: np.zeros((h, w), bool)}
-    tips[5][22:26, 20:24] = True  # short of the object
-    tips[9][14:18, 28:32] = True  # half on it
+    tips = {k: np.zeros((h, w), bool) for k in (5, 7, 9, 11)}
+    tips[5][22:26, 20:24] = True  # short of the object: share 0
+    tips[9][14:18, 28:32] = True  # the grasp: 8 of 16 px changed, share 0.5
+    tips[11][0:20, 36:56] = True  # 40 of 400 px changed, share 0.1
     obj = np.zeros((h, w), bool)
     obj[10:20, 30:40] = True
 
     def rest_object(self, smalls, skins, homs, hmasks, onset, debug=None):
         if debug is not None:
             debug.update(hand=tips[onset], change=change)
-        return obj
+        return None if onset == 7 else obj
 
-    monkeypatch.setattr(BuiltinDetector, "_reach_candidates", lambda self, hands, masks, w, h: [(2, 5), (7, 9)])
+    monkeypatch.setattr(BuiltinDetector, "_reach_candidates",
+                        lambda self, hands, masks, w, h: [(2, 5), (6, 7), (8, 9), (10, 11)])
     monkeypatch.setattr(BuiltinDetector, "_rest_object", rest_object)
     smalls = [np.zeros((h, w, 3), np.uint8)] * 12
     chosen = BuiltinDetector(BuiltinDetectorConfig(rest_choice="tip_change"))._choose_rest(smalls, [], [], [], [])
-    assert chosen[1:] == (7, 9)
+    assert chosen[1:] == (8, 9) and chosen[0] is obj
     first = BuiltinDetector(BuiltinDetectorConfig(rest_choice="first"))._choose_rest(smalls, [], [], [], [])
     assert first[1:] == (2, 5)
+    # only the first two candidates tried: the pause is the only one with an object
+    two = BuiltinDetector(BuiltinDetectorConfig(rest_choice="tip_change", max_reaches=2))._choose_rest(
+        smalls, [], [], [], [])
+    assert two[1:] == (2, 5)
     with pytest.raises(ValueError, match="rest_choice"):
         BuiltinDetector(BuiltinDetectorConfig(rest_choice="nearest"))._choose_rest(smalls, [], [], [], [])
