@@ -106,16 +106,20 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     res = evaluate(ds, query, EvalConfig(seed=args.seed), progress=True)
     timings["evaluate_s"] = time.perf_counter() - t
-    # Same run, same memory and scenes: the default backend with the other variant vote and similarity
-    # (the paper's 5 points only, or the points plus a grid over the whole source object).
-    from runtime.correspondence.default import DefaultBackend, DefaultConfig
+    # Same run, same memory and scenes: the other variant votes -- the paper's (the 5 contact points) for
+    # every query, and the object vote (the points plus a grid over the whole memory object) for every query;
+    # the default takes the object vote for seen queries only (QueryConfig.seen_vote).
+    from dataclasses import replace
 
-    other = "object" if DefaultConfig().variant_vote == "points" else "points"
-    alt_backend = DefaultBackend(DefaultConfig(variant_vote=other, similarity_of=other))
-    res_alt = evaluate(ds, AffordanceQuery(store, backend=alt_backend), EvalConfig(seed=args.seed, top_k=(5,)))
-    # ... and the paper's selection among the k memories (the default's, when the default is the paper's)
-    from abc_memory.config import paper_config
+    from runtime.correspondence.default import DefaultBackend, DefaultConfig
     from runtime.query import QueryConfig
+
+    res_alt = evaluate(ds, AffordanceQuery(store, config=replace(QueryConfig(), seen_vote=None)),
+                       EvalConfig(seed=args.seed, top_k=(5,)))
+    obj_backend = DefaultBackend(DefaultConfig(variant_vote="object", similarity_of="object"))
+    res_obj = evaluate(ds, AffordanceQuery(store, backend=obj_backend), EvalConfig(seed=args.seed, top_k=(5,)))
+    # ... and the paper's rules throughout (selection among all k, the points vote): paper_config
+    from abc_memory.config import paper_config
 
     sel_cfg = paper_config(QueryConfig())
     if sel_cfg == QueryConfig():
@@ -169,9 +173,12 @@ def main(argv=None) -> int:
             "box_centre": {g: fig(g, CENTRE) for g in ("seen", "unseen", "overall")},
             "random_in_box": {g: fig(g, RANDOM) for g in ("seen", "unseen", "overall")},
         },
-        "other_vote": main_figs(res_alt) | {"backend_id": res_alt["backend_id"], "vote": other},
+        "other_vote": main_figs(res_alt) | {"backend_id": res_alt["backend_id"], "vote": "points", "seen_vote": None},
+        "object_vote": main_figs(res_obj) | {"backend_id": res_obj["backend_id"], "vote": "object"},
         "default_vote": DefaultConfig().variant_vote,
+        "default_seen_vote": QueryConfig().seen_vote,
         "other_selection": main_figs(res_sel) | {"selection": sel_cfg.selection, "in_box_margin": sel_cfg.in_box_margin,
+                                                 "seen_vote": sel_cfg.seen_vote,
                                                  "paper": sel_cfg == paper_config(QueryConfig())},
         "default_selection": QueryConfig().selection,
         "default_in_box_margin": QueryConfig().in_box_margin,
@@ -237,12 +244,20 @@ def markdown(r: dict) -> str:
     rows_in = [(r["method"], r)]
     if "other_vote" in r:
         o = r["other_vote"]
-        name = "the paper's 5-point vote" if o["vote"] == "points" else "object vote (not the paper's)"
+        if "seen_vote" in o:
+            name = "the paper's 5-point vote for every query, seen ones too"
+        else:  # results of earlier commits: the other vote for every query
+            name = "the paper's 5-point vote" if o["vote"] == "points" else "object vote (not the paper's)"
         rows_in.append((f"{r['method']}, {name} (`{o['backend_id']}`)", o))
+    if "object_vote" in r:
+        o = r["object_vote"]
+        rows_in.append((f"{r['method']}, the object vote for every query, unseen ones too (`{o['backend_id']}`)", o))
     if "other_selection" in r:
         o = r["other_selection"]
         name = ("the paper's selection (highest correspondence similarity among all k)" if o["paper"]
                 else f"selection `{o['selection']}` (not the paper's)")
+        if o["paper"] and "seen_vote" in o:
+            name = "the paper's rules throughout (highest correspondence similarity among all k, 5-point vote)"
         rows_in.append((f"{r['method']}, {name}", o))
     if r.get("oracle_detections"):
         rows_in.append((f"{r['method']}, ORACLE memory (renderer-exact detections, "
@@ -267,11 +282,16 @@ def markdown(r: dict) -> str:
              + (f", among the memories whose mapped point lies inside the query box less {margin:g} of it per "
                 "side (`QueryConfig.in_box_margin`, not the paper's; all k when none does). " if margin is not None
                 else ". ")
-             + f"Default vote: `{r.get('default_vote', 'object')}`. The second row is the same backend with the "
-             "other vote: `points` (the paper) scores the 8 variants, and reports the similarity that ranks the "
-             "memories, on the 5 contact points only; `object` on the points plus a grid over the whole source "
-             "object (`DefaultConfig.variant_vote`, `similarity_of`).", "", "Top-k ablation (SR seen / unseen / all):",
-             ""]
+             + (f"Default vote: `{r.get('default_vote', 'object')}`. The second row is the same backend with the "
+                "other vote: `points` (the paper) scores the 8 variants, and reports the similarity that ranks the "
+                "memories, on the 5 contact points only; `object` on the points plus a grid over the whole source "
+                "object (`DefaultConfig.variant_vote`, `similarity_of`)." if "default_seen_vote" not in r else
+                f"Default vote: `{r['default_seen_vote']}` for seen queries (memories of the target's own category; "
+                f"`QueryConfig.seen_vote`, not the paper's), `{r['default_vote']}` for unseen ones "
+                "(`DefaultConfig.variant_vote`, `similarity_of`): `points` (the paper) scores the 8 variants, and "
+                "reports the similarity that ranks the memories, on the 5 contact points only; `object` on the "
+                "points plus a grid over the whole source object. The next two rows take one vote for every query.")
+             , "", "Top-k ablation (SR seen / unseen / all):", ""]
     for k, d in r["top_k"].items():
         rows.append(f"- k={k}: {f(d['seen']['sr'])} / {f(d['unseen']['sr'])} / {f(d['overall']['sr'])}")
     lat = r["latency_s"]

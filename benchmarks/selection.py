@@ -139,7 +139,8 @@ def markdown(r: dict) -> str:
         f"Memory: the affordance benchmark's clips ({r['params']['clips']} per seen category), built-in detector "
         f"(records per seed: {', '.join(str(s['records']) for s in r['per_seed'])}); scenes: "
         f"{r['params']['scenes']} per category. Each scene queried once at k = {max(r['params']['ks'])}; every "
-        "rule below chooses among the same mapped points. Gain: SR minus the paper's rule at k = 5, mean over "
+        "rule below chooses among the same mapped points, mapped as the default query maps them (the object vote for "
+        "seen queries, `QueryConfig.seen_vote`; the paper's 5-point vote for unseen ones). Gain: SR minus the paper's rule at k = 5, mean over "
         "the seeds +- its standard error. In-box rows: the paper's rule among the memories whose mapped point "
         "lies inside the query's box shrunk by the inner margin per side (`QueryConfig.in_box_margin`; all k "
         "when none does). ORACLE rows are upper bounds (the best of the k mapped points), not methods.", "",

@@ -43,8 +43,9 @@ class QueryConfig:
     }
     DIFFERS: ClassVar[dict[str, str]] = {
         "in_box_margin": "none: the highest correspondence similarity among all k, wherever its point lands",
+        "seen_vote": "none: the 5 contact points vote the variant and give the similarity for every query",
     }
-    PAPER_VALUE: ClassVar[dict[str, object]] = {"in_box_margin": None}
+    PAPER_VALUE: ClassVar[dict[str, object]] = {"in_box_margin": None, "seen_vote": None}
 
     top_k: int = 5  # memories retrieved (the paper's Table 4 picks k = 5)
     crop_margin: float = 0.1  # box grown by this fraction per side: the memory crops' margin (PostprocessConfig)
@@ -66,6 +67,16 @@ class QueryConfig:
     # SR +0.059 +- 0.027 seen, +0.076 +- 0.050 unseen over the paper's rule, below it on no seed; the
     # affordance benchmark reports the paper's rule beside it in the same run.
     in_box_margin: float | None = 0.1
+    # Not the paper's: for a seen query (memories of the target's own category) a backend whose config has
+    # ``variant_vote`` and ``similarity_of`` (the weight-free default's) maps with both set to this, for
+    # every other query with its own config. "object": the rotation/flip variant and the similarity that
+    # ranks the k memories come from the contact points plus a grid over the whole memory object, so the
+    # variant that aligns the two objects wins. Within a category the objects correspond as wholes (a fork's
+    # tine end and handle end both hold locally plausible matches for a handle point); across categories
+    # they need not, so unseen queries keep the paper's points-only vote. Chosen on benchmarks/affordance.py's
+    # tuning seeds (built-in memory, in-box default): seen SR +0.033 (seed 0), +0.044 (seed 3), ... over the
+    # paper's vote; None: the backend's own config for every query (the paper's, for the default backend).
+    seen_vote: str | None = "object"
     workers: int = 2  # threads mapping the k memories (backends without map_many); the answer does not depend on it
 
     def __post_init__(self):
@@ -75,6 +86,8 @@ class QueryConfig:
             raise ValueError("QueryConfig.top_k and workers must be >= 1")
         if self.in_box_margin is not None and not 0.0 <= self.in_box_margin < 0.5:
             raise ValueError(f"QueryConfig.in_box_margin must be None or in [0, 0.5), got {self.in_box_margin!r}")
+        if self.seen_vote not in (None, "points", "object"):
+            raise ValueError(f"QueryConfig.seen_vote must be None, 'points' or 'object', got {self.seen_vote!r}")
 
 
 SELECTIONS = ("similarity", "consensus")
@@ -295,6 +308,7 @@ class AffordanceQuery:
 
             feature_cache = open_feature_cache(backend, store.root)
         self.feature_cache = feature_cache
+        self.seen_backend = seen_backend(backend, config.seen_vote)
         self._crops: dict[str, np.ndarray] = {}
 
     def _crop(self, hit) -> np.ndarray:
@@ -342,17 +356,18 @@ class AffordanceQuery:
             )
         t2 = time.perf_counter()
 
+        backend = self.seen_backend if seen else self.backend
         offset = np.array([cx1, cy1], dtype=np.float32)
         sources = [(self._crop(hit), np.asarray(hit.record["contact_points"], np.float32).reshape(-1, 2))
                    for hit in hits]
 
         def map_one(item):
-            return self.backend.map_points(item[0], item[1], target, category=label, return_maps=return_maps)
+            return backend.map_points(item[0], item[1], target, category=label, return_maps=return_maps)
 
-        if callable(getattr(self.backend, "map_many", None)):
+        if callable(getattr(backend, "map_many", None)):
             # One batch for the k memories (DIFT: the target's features once, the memories' source
             # features from the cache where it holds them); in retrieval order.
-            results = self.backend.map_many([(hit.id, crop, pts) for hit, (crop, pts) in zip(hits, sources)],
+            results = backend.map_many([(hit.id, crop, pts) for hit, (crop, pts) in zip(hits, sources)],
                                             target, category=label, return_maps=return_maps, cache=self.feature_cache)
         elif self.config.workers > 1 and len(sources) > 1:
             from concurrent.futures import ThreadPoolExecutor
@@ -401,11 +416,26 @@ class AffordanceQuery:
             crop_box=(cx1, cy1, cx2, cy2),
             image_size=(w, h),
             encoder_id=self.encoder.id,
-            backend_id=str(getattr(self.backend, "id", type(self.backend).__name__)),
+            backend_id=str(getattr(backend, "id", type(backend).__name__)),
             timings={"crop_embed": t1 - t0, "retrieval": t2 - t1, "correspondence": t3 - t2, "total": t3 - t0},
             k=k,
             memory_version=self.store.version,
         )
+
+
+def seen_backend(backend, vote: str | None):
+    """The backend a seen query maps with (``QueryConfig.seen_vote``): ``backend`` with its config's
+    ``variant_vote`` and ``similarity_of`` set to ``vote``; ``backend`` itself when ``vote`` is None, when
+    they already are, or when its config has no such fields (DIFT votes on the points only)."""
+    import dataclasses
+
+    cfg = getattr(backend, "config", None)
+    if vote is None or not dataclasses.is_dataclass(cfg):
+        return backend
+    names = {f.name for f in dataclasses.fields(cfg)}
+    if not {"variant_vote", "similarity_of"} <= names or (cfg.variant_vote, cfg.similarity_of) == (vote, vote):
+        return backend
+    return type(backend)(replace(cfg, variant_vote=vote, similarity_of=vote))
 
 
 def snap_to_mask(point, mask) -> tuple[float, float]:

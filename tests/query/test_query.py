@@ -235,3 +235,64 @@ def test_the_default_query_answers_inside_the_box_where_the_papers_rule_lands_on
         assert inside[i]
     sims = [m.correspondence_similarity for m in ans.memories]
     assert sims[paper_i] == max(sims)
+
+
+def test_a_seen_query_maps_with_the_object_vote_and_an_unseen_one_with_the_backends_own(fake_store):
+    """``QueryConfig.seen_vote``: the memories of the target's own category are mapped by the backend with
+    ``variant_vote`` / ``similarity_of`` set to it; an unseen query, and every query under the paper's
+    config, by the backend as configured. The spy's answer says which config mapped it."""
+    import dataclasses
+
+    from abc_memory.config import paper_config
+    from runtime.query import seen_backend
+    from tests.support.query_fakes import FakeResult
+
+    @dataclasses.dataclass(frozen=True)
+    class VoteConfig:
+        variant_vote: str = "points"
+        similarity_of: str = "points"
+
+    class VoteSpy(FakeBackend):
+        def __init__(self, config=VoteConfig()):
+            super().__init__()
+            self.config = config
+            self.id = f"spy-{config.variant_vote}-{config.similarity_of}"
+
+        def map_points(self, source_rgb, source_points, target_rgb, category=None, return_maps=False):
+            pts, sim, maps = super().map_points(source_rgb, source_points, target_rgb, category, return_maps)
+            shift = 5.0 if self.config.variant_vote == "object" else 0.0
+            return FakeResult((pts + shift, sim, maps))
+
+    spy = VoteSpy()
+    img, box = scene_with(object_image(body=(195, 40, 40), size=(70, 44)), at=(40, 30))
+
+    def ask(config, category):
+        q = AffordanceQuery(fake_store.store, encoder=fake_store.encoder, backend=spy, config=config)
+        return q.query(img, box=box, category=category, k=3)
+
+    seen, unseen = ask(QueryConfig(), "mug"), ask(QueryConfig(), "teapot")
+    paper_seen = ask(paper_config(QueryConfig()), "mug")
+    assert QueryConfig().seen_vote == "object" and paper_config(QueryConfig()).seen_vote is None
+    assert seen.seen and seen.backend_id == "spy-object-object"
+    assert not unseen.seen and unseen.backend_id == "spy-points-points"
+    assert paper_seen.backend_id == "spy-points-points"
+    # the same memories, each mapped 5 px further by the object-vote spy
+    assert [m.id for m in seen.memories] == [m.id for m in paper_seen.memories]
+    for a, b in zip(seen.memories, paper_seen.memories):
+        np.testing.assert_allclose(a.mapped_points, b.mapped_points + 5.0, atol=1e-4)
+    # a backend without the two fields (DIFT, the plain fake) maps every query itself
+    plain = FakeBackend()
+    assert seen_backend(plain, "object") is plain and seen_backend(spy, None) is spy
+    with pytest.raises(ValueError, match="seen_vote"):
+        QueryConfig(seen_vote="all")
+
+
+def test_the_default_backend_for_a_seen_query_votes_on_the_whole_object():
+    from runtime.correspondence.default import DefaultBackend, DefaultConfig
+    from runtime.query import seen_backend
+
+    b = seen_backend(DefaultBackend(), QueryConfig().seen_vote)
+    assert (b.config.variant_vote, b.config.similarity_of) == ("object", "object")
+    assert b.config == DefaultConfig(variant_vote="object", similarity_of="object") and b.id != DefaultBackend().id
+    same = DefaultBackend(DefaultConfig(variant_vote="object", similarity_of="object"))
+    assert seen_backend(same, "object") is same
