@@ -163,9 +163,11 @@ def main(argv=None) -> int:
     import multiprocessing as mp
 
     ctx = mp.get_context("spawn")
+    worker_modules: set[str] = set()
     with ctx.Pool(max(args.workers, 1)) as pool:
-        for i, (pair, bid) in enumerate(pool.imap(_run_scene, jobs)):
+        for i, (pair, bid, mods) in enumerate(pool.imap(_run_scene, jobs)):
             backend_id = bid
+            worker_modules.update(mods)
             for v in VARIANTS:
                 rows[v].append(pair[v])
             q, g = pair["query"], pair["ground_truth"]
@@ -176,6 +178,10 @@ def main(argv=None) -> int:
                 res = _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup)
                 res["partial"] = i + 1 < len(scenes)
                 (out_dir / f"{args.name}.json").write_text(json.dumps(res, indent=2))
+    import importlib
+
+    for mod in sorted(worker_modules):  # already importable; see _run_scene
+        importlib.import_module(mod)
     res = _result(args, per, clips_per, store, seen_cats, rows, backend_id, scene_failures, t0, t_setup)
     (out_dir / f"{args.name}.json").write_text(json.dumps(res, indent=2))
     (out_dir / f"{args.name}.md").write_text(markdown(res))
@@ -227,7 +233,12 @@ def _run_scene(job):
                  "grasp": None, "timings_s": {}, "reason": f"{type(exc).__name__}: {exc}", "seen": None}
         d.pop("answer", None)
         out[name] = d
-    return out, str(getattr(_PIPES[("builtin", False, False)].query.backend, "id", "default"))
+    import sys
+
+    # the project modules this worker ran: the parent imports them, so that tools/bench_run.py, which sees
+    # only the parent's modules, records the query and grasp code as code these results depend on
+    mods = sorted(n for n in sys.modules if n.split(".")[0] in ("abc_memory", "runtime"))
+    return out, str(getattr(_PIPES[("builtin", False, False)].query.backend, "id", "default")), mods
 
 
 def _commit() -> str:
