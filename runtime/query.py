@@ -74,8 +74,12 @@ class QueryConfig:
     # variant that aligns the two objects wins. Within a category the objects correspond as wholes (a fork's
     # tine end and handle end both hold locally plausible matches for a handle point); across categories
     # they need not, so unseen queries keep the paper's points-only vote. Chosen on benchmarks/affordance.py's
-    # tuning seeds (built-in memory, in-box default): seen SR +0.033 (seed 0), +0.044 (seed 3), ... over the
-    # paper's vote; None: the backend's own config for every query (the paper's, for the default backend).
+    # tuning seeds (built-in memory, in-box default, 10 scenes per category): seen SR +0.033 (seed 0), +0.044
+    # (seed 3), -0.011 (seed 4) over the paper's vote, a mean of +0.022 +- 0.017 (with 5 scenes, from the
+    # object-vote rows of the earlier results: +0.067, 0, 0). The held-out seed's object-vote row was already
+    # published when this was chosen, so its check there is not blind (README). The benchmark reports the
+    # paper's vote in the same run. None: the backend's own config for every query (the paper's, for the
+    # default backend).
     seen_vote: str | None = "object"
     workers: int = 2  # threads mapping the k memories (backends without map_many); the answer does not depend on it
 
