@@ -8,8 +8,9 @@ Robo-ABC at run time (Sec. 3.3 and the appendix, "Affordance Mapping"):
    category when that category is stored ("seen"), from all categories otherwise
    ("unseen");
 3. map each memory's contact points (5 in crop pixels) to the target crop with
-   the dense-correspondence backend and average the mapped points (a backend with
-   ``map_many`` takes the k memories at once: DIFT computes the target's features
+   the dense-correspondence backend and average the mapped points (a seen query
+   with the weight-free backend's object vote, ``seen_vote``, not the paper's;
+   a backend with ``map_many`` takes the k memories at once: DIFT computes the target's features
    once and reads the memories' from its source-feature cache);
 4. answer with one memory's averaged mapped point, in pixels of the full image:
    the memory whose correspondence similarity is highest (the paper,
