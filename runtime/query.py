@@ -440,7 +440,9 @@ def seen_backend(backend, vote: str | None):
     names = {f.name for f in dataclasses.fields(cfg)}
     if not {"variant_vote", "similarity_of"} <= names or (cfg.variant_vote, cfg.similarity_of) == (vote, vote):
         return backend
-    return type(backend)(replace(cfg, variant_vote=vote, similarity_of=vote))
+    cfg = replace(cfg, variant_vote=vote, similarity_of=vote)
+    make = getattr(backend, "with_config", None)  # the default backend: one source-descriptor cache for both
+    return make(cfg) if callable(make) else type(backend)(cfg)
 
 
 def snap_to_mask(point, mask) -> tuple[float, float]:

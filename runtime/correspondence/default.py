@@ -41,7 +41,10 @@ differ by one of the square's 8 symmetries plus shape. The 8 variants'
 descriptors are read off the source's filtered maps (the filters commute with
 the square's symmetries), so a map costs one filter pass per image; the last
 target's dense descriptors are kept, since a query maps k memories onto one
-target. The variant vote and the reported similarity use the source points (the
+target. A source's descriptors do not depend on the target either, and a query
+maps the same few memories again and again, so they are kept too (least recently
+used first out, ``source_cache_mb``; a backend and its siblings made by
+``with_config`` share one such cache). The variant vote and the reported similarity use the source points (the
 paper's rule, the default) or, with ``variant_vote`` / ``similarity_of`` =
 "object", also a grid of points over the whole source object: then the variant
 that aligns the objects wins, and the similarity that ranks a query's memories
@@ -53,6 +56,9 @@ variant); ``maps`` are the coarse maps interpolated to target pixels.
 """
 
 from __future__ import annotations
+
+import threading
+from collections import OrderedDict
 
 import numpy as np
 
@@ -128,10 +134,17 @@ class DefaultBackend:
 
     name = "default"
 
-    def __init__(self, config: DefaultConfig | None = None):
+    def __init__(self, config: DefaultConfig | None = None, source_cache: SourceDescriptorCache | None = None):
         self.config = config or DefaultConfig()
         self.id = self.config.tag
         self._target_cache: tuple[bytes, tuple] | None = None
+        self.source_cache = source_cache if source_cache is not None else SourceDescriptorCache(
+            int(self.config.source_cache_mb * 2**20))
+
+    def with_config(self, config: DefaultConfig) -> DefaultBackend:
+        """A backend with another config that shares this one's source-descriptor cache (its keys name
+        the config that made each entry)."""
+        return DefaultBackend(config, source_cache=self.source_cache)
 
     def _target(self, tgt: np.ndarray):
         """The target's working frame and dense descriptors ``[S*S, D]``. The last
@@ -169,6 +182,33 @@ class DefaultBackend:
         w = self._weights()
         return np.concatenate([unit(b) * wi for b, wi in zip(blocks, w)], axis=-1)
 
+    def _source_descriptors(self, src: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        """``[V, N, D]``: the descriptors of the source points (then of the object grid, when it votes) in
+        each variant's frame. The source is filtered once; the 8 variants are read off its maps exactly
+        (see daisy_sparse and _ObjectFrame.at)."""
+        import cv2
+
+        cfg = self.config
+        names = tuple(cfg.variants)
+        sp = prepare(src, cfg, keep_points=pts)
+        s = cfg.work_size
+        wpts = sp.to_work(pts)
+        if cfg.variant_vote == "object" or cfg.similarity_of == "object":
+            wpts = np.concatenate([wpts, _object_samples(sp.mask, cfg.vote_samples)])
+        v_pts = [transform_points(wpts, (s, s), n) for n in names]
+        grey = cv2.cvtColor(sp.rgb, cv2.COLOR_RGB2GRAY)[None].astype(np.float32) / 255.0
+        app_layers = daisy_layers(grey, cfg.appearance, cfg.pre_blur_sigma)
+        shp_layers = daisy_layers(sp.mask[None].astype(np.float32), cfg.shape, 0.0)
+        sframe = _ObjectFrame(sp.rgb, sp.mask, cfg)
+        sdesc = []
+        for n, xy in zip(names, v_pts):
+            blocks = [
+                daisy_sparse(app_layers, 0, cfg.appearance, xy, n),
+                daisy_sparse(shp_layers, 0, cfg.shape, xy, n),
+            ] + sframe.at(xy, n)
+            sdesc.append(self._assemble(blocks))
+        return np.stack(sdesc)  # [V, N, D]
+
     def map_points(self, source_rgb, source_points, target_rgb, category=None, return_maps=False):
         """Map ``source_points`` of ``source_rgb`` onto ``target_rgb``; ``category``
         is not used by this backend (it has no text conditioning)."""
@@ -179,33 +219,17 @@ class DefaultBackend:
         tgt = check_image(target_rgb, "target image")
         pts = check_points(source_points, src, "source points")
 
-        sp = prepare(src, cfg, keep_points=pts)
-        tp, tflat, (t_app, t_shp, t_frame) = self._target(tgt)
-        s = cfg.work_size
-        wpts = sp.to_work(pts)
         names = tuple(cfg.variants)
         if not names or any(n not in VARIANT_NAMES for n in names):
             raise ValueError(f"DefaultConfig.variants must be a non-empty subset of {VARIANT_NAMES}")
+        tp, tflat, (t_app, t_shp, t_frame) = self._target(tgt)
+        s = cfg.work_size
         n_pts = len(pts)
-        if cfg.variant_vote == "object" or cfg.similarity_of == "object":
-            wpts = np.concatenate([wpts, _object_samples(sp.mask, cfg.vote_samples)])
-        v_pts = [transform_points(wpts, (s, s), n) for n in names]
-
-        # The source is filtered once; the 8 variants are read off its maps exactly
-        # (see daisy_sparse and _ObjectFrame.at).
-        grey = cv2.cvtColor(sp.rgb, cv2.COLOR_RGB2GRAY)[None].astype(np.float32) / 255.0
-        app_layers = daisy_layers(grey, cfg.appearance, cfg.pre_blur_sigma)
-        shp_layers = daisy_layers(sp.mask[None].astype(np.float32), cfg.shape, 0.0)
-
-        sframe = _ObjectFrame(sp.rgb, sp.mask, cfg)
-        sdesc = []
-        for n, xy in zip(names, v_pts):
-            blocks = [
-                daisy_sparse(app_layers, 0, cfg.appearance, xy, n),
-                daisy_sparse(shp_layers, 0, cfg.shape, xy, n),
-            ] + sframe.at(xy, n)
-            sdesc.append(self._assemble(blocks))
-        sdesc = np.stack(sdesc)  # [V, N, D]
+        key = self.source_cache.key(src, pts, cfg)
+        sdesc = self.source_cache.get(key)
+        if sdesc is None:
+            sdesc = self._source_descriptors(src, pts)
+            self.source_cache.put(key, sdesc)
         st = cfg.target_stride
         g = len(range(0, s, st))  # target descriptors sit on a g x g grid of working px 0, st, 2 st, ...
         sims = (sdesc.reshape(-1, sdesc.shape[-1]) @ tflat.T).reshape(len(names), sdesc.shape[1], g, g)
@@ -272,6 +296,61 @@ class DefaultBackend:
             point_similarities=best[vi].astype(np.float32),
             backend_id=self.id,
         )
+
+
+class SourceDescriptorCache:
+    """Source descriptors by (source crop, points, config), least recently used first out once their
+    bytes pass ``max_bytes`` (0: keep nothing). Thread-safe: a query maps its k memories in threads.
+    Entries are read-only arrays, handed out as they are."""
+
+    def __init__(self, max_bytes: int):
+        self.max_bytes = max(0, int(max_bytes))
+        self._entries: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self._bytes = 0
+        self._lock = threading.Lock()
+        self.hits = self.misses = 0
+
+    @staticmethod
+    def key(src: np.ndarray, pts: np.ndarray, cfg: DefaultConfig) -> bytes:
+        import hashlib
+
+        h = hashlib.blake2b(digest_size=20)
+        for part in (repr(src.shape), str(src.dtype), repr(cfg)):
+            h.update(part.encode())
+        h.update(np.ascontiguousarray(src).tobytes())
+        h.update(np.ascontiguousarray(pts, np.float32).tobytes())
+        return h.digest()
+
+    def get(self, key: bytes) -> np.ndarray | None:
+        with self._lock:
+            value = self._entries.get(key)
+            if value is None:
+                self.misses += 1
+                return None
+            self._entries.move_to_end(key)
+            self.hits += 1
+            return value
+
+    def put(self, key: bytes, value: np.ndarray) -> None:
+        if value.nbytes > self.max_bytes:
+            return
+        value.setflags(write=False)
+        with self._lock:
+            old = self._entries.pop(key, None)
+            if old is not None:
+                self._bytes -= old.nbytes
+            self._entries[key] = value
+            self._bytes += value.nbytes
+            while self._bytes > self.max_bytes:
+                _, dropped = self._entries.popitem(last=False)
+                self._bytes -= dropped.nbytes
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    @property
+    def nbytes(self) -> int:
+        return self._bytes
 
 
 def _object_samples(mask: np.ndarray, n: int) -> np.ndarray:

@@ -88,19 +88,27 @@ class DefaultConfig:
     # benchmark's later 6-clip memory, "object" against "points" in overall SR: -0.04 (seed 0), +0.01
     # (seed 3), -0.03 (seed 4).
     similarity_of: str = "points"
+    # Memory for the sources' descriptors (the 8 variants at the source points, and the object grid when
+    # it votes), kept per source crop and points: they do not depend on the target, and a query maps the
+    # same few memories again and again. Least recently used first out; 0 turns it off. Not part of the
+    # method: it changes no answer, so it is left out of ``tag`` (and of equality and repr).
+    source_cache_mb: float = field(default=256.0, compare=False, repr=False)
 
     def __post_init__(self):
         if self.work_size < 16:
             raise ValueError(f"DefaultConfig.work_size must be at least 16 px, got {self.work_size}")
         if self.target_stride < 1:
             raise ValueError(f"DefaultConfig.target_stride must be at least 1, got {self.target_stride}")
+        if not self.source_cache_mb >= 0:
+            raise ValueError(f"DefaultConfig.source_cache_mb must be >= 0, got {self.source_cache_mb!r}")
         for name in ("variant_vote", "similarity_of"):
             if getattr(self, name) not in ("points", "object"):
                 raise ValueError(f"DefaultConfig.{name} must be 'points' or 'object', got {getattr(self, name)!r}")
 
     @property
     def tag(self) -> str:
-        """``default-daisy-v3``, plus a hash of the parameters when they are not the defaults."""
+        """``default-daisy-v3``, plus a hash of the parameters when they are not the defaults (the cache size
+        is not one: it changes no answer)."""
         import hashlib
 
         base = f"default-daisy-{BACKEND_VERSION}"

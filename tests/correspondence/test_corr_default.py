@@ -1,5 +1,7 @@
 """The weight-free default backend: geometry, exactness of the variant shortcut, errors."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -205,3 +207,61 @@ def test_vote_settings_are_checked():
         DefaultConfig(variant_vote="all")
     with pytest.raises(ValueError, match="similarity_of"):
         DefaultConfig(similarity_of="max")
+
+
+def _same(a, b):
+    assert np.array_equal(a.target_points, b.target_points) and a.similarity == b.similarity
+    assert a.variant == b.variant and a.variant_scores == b.variant_scores
+
+
+@pytest.mark.parametrize("vote", ["points", "object"])
+def test_source_cache_changes_no_answer_and_is_hit_on_the_second_map(mug, vote):
+    other = render_object("mug", seed=7, angle_deg=-35, scale=0.9, flip=True)
+    cfg = DefaultConfig(variant_vote=vote, similarity_of=vote)
+    cached = get_backend("default", config=cfg)
+    uncached = get_backend("default", config=replace(cfg, source_cache_mb=0))
+    pts = _pts(mug)
+    first = cached.map_points(mug.rgb, pts, other.rgb)
+    assert (cached.source_cache.hits, cached.source_cache.misses, len(cached.source_cache)) == (0, 1, 1)
+    again = cached.map_points(mug.rgb, pts, other.rgb)
+    onto_self = cached.map_points(mug.rgb, pts, mug.rgb)  # another target, the same source: a hit
+    assert cached.source_cache.hits == 2 and len(cached.source_cache) == 1
+    _same(first, again)
+    _same(first, uncached.map_points(mug.rgb, pts, other.rgb))
+    _same(onto_self, uncached.map_points(mug.rgb, pts, mug.rgb))
+    assert len(uncached.source_cache) == 0
+    # Other points of the same crop are another entry, and are not answered from the first.
+    moved = pts + np.float32(6.0)
+    _same(cached.map_points(mug.rgb, moved, other.rgb), uncached.map_points(mug.rgb, moved, other.rgb))
+    assert len(cached.source_cache) == 2
+
+
+def test_source_cache_stays_within_its_budget_and_drops_the_least_recent(mug):
+    b = get_backend("default")
+    objs = [render_object("mug", seed=s, angle_deg=10 * s, scale=1.0, flip=False) for s in range(4)]
+    entry = b._source_descriptors(objs[0].rgb, _pts(objs[0])).nbytes
+    small = get_backend("default", config=DefaultConfig(source_cache_mb=2.5 * entry / 2**20))
+    for o in objs[:3]:
+        small.map_points(o.rgb, _pts(o), mug.rgb)
+    c = small.source_cache
+    assert len(c) == 2 and c.nbytes <= c.max_bytes
+    small.map_points(objs[1].rgb, _pts(objs[1]), mug.rgb)  # still held: a hit, and now the most recent
+    small.map_points(objs[3].rgb, _pts(objs[3]), mug.rgb)  # drops objs[2], the least recent
+    hits = c.hits
+    small.map_points(objs[1].rgb, _pts(objs[1]), mug.rgb)
+    small.map_points(objs[2].rgb, _pts(objs[2]), mug.rgb)
+    assert c.hits == hits + 1 and len(c) == 2
+
+
+def test_source_cache_size_is_not_part_of_the_backend_id_and_siblings_share_it():
+    from runtime.query import seen_backend
+
+    assert DefaultConfig(source_cache_mb=0).tag == DefaultConfig().tag == "default-daisy-v3"
+    with pytest.raises(ValueError, match="source_cache_mb"):
+        DefaultConfig(source_cache_mb=-1)
+    b = get_backend("default")
+    sibling = seen_backend(b, "object")
+    assert sibling.source_cache is b.source_cache and sibling.id != b.id
+    src = np.zeros((8, 8, 3), np.uint8)
+    pts = np.zeros((5, 2), np.float32)
+    assert b.source_cache.key(src, pts, b.config) != b.source_cache.key(src, pts, sibling.config)
