@@ -167,6 +167,7 @@ def main(argv=None) -> int:
         "memory": {"records": store.count(), "categories": store.categories()},
         "encoder_id": res["encoder_id"],
         "backend_id": res["backend_id"],
+        "seen_backend_id": res["seen_backend_id"],
         "method": main_m,
         **{g: fig(g, main_m) for g in ("seen", "unseen", "overall")},
         "floors": {
@@ -236,7 +237,10 @@ def markdown(r: dict) -> str:
         f"Memory: {r['memory']['records']} records from {r['params']['clips_per_category']} synthetic clip(s) "
         f"per seen category, detector `{r['params'].get('memory_detector', 'jsonl')}`; evaluation: {r['n_images']} synthetic AGD20K-layout scenes "
         f"({r['params']['scenes_per_category']} per category). Encoder `{r['encoder_id']}`, correspondence "
-        f"`{r['backend_id']}`. Floors computed in the same run.",
+        f"`{r['backend_id']}`"
+        + (f" (seen queries: `{r['seen_backend_id']}`, the object vote)"
+           if r.get("seen_backend_id", r["backend_id"]) != r["backend_id"] else "")
+        + ". Floors computed in the same run.",
         "",
         "| method | seen SR | seen NSS | seen DTM | unseen SR | unseen NSS | unseen DTM | all SR |",
         "|---|---:|---:|---:|---:|---:|---:|---:|",

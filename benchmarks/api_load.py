@@ -7,7 +7,11 @@ Every server configuration runs in the same run, on the same store and requests:
 - ``thread x2``: the same pool with threads, for the choice between the two;
 - ``thread x1``: one query at a time, which is how the server ran before the pool (a lock);
 - ``process x2, query.workers=2``: each query maps its k memories on 2 threads (the query's own
-  default) instead of the server's 1.
+  default) instead of the server's 1;
+- ``process x2, correspondence.source_cache_mb=0``: the default backend computes each memory's
+  descriptors on every query instead of keeping them (the baseline of that cache);
+- ``process x2, query.seen_vote=none``: the paper's 5-point vote for this seen category too (the
+  default's object vote maps 48 more points per memory).
 
 Then, on the default configuration:
 
@@ -294,7 +298,8 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="4 s per row instead of 15")
     ap.add_argument("--seconds", type=float, default=None, help="duration of each row")
     ap.add_argument("--clients", default="1,2,4,8")
-    ap.add_argument("--configs", default="process:2,process:2:query.workers=2,thread:2,thread:1",
+    ap.add_argument("--configs", default="process:2,process:2:query.workers=2,process:2:correspondence.source_cache_mb=0,"
+                    "process:2:query.seen_vote=none,thread:2,thread:1",
                     help="server configurations EXECUTOR:WORKERS[:STAGE.FIELD=VALUE...], the first is the headline")
     ap.add_argument("--commit-every-s", type=float, default=1.0)
     ap.add_argument("--name", default="api_load")
@@ -387,6 +392,8 @@ def main(argv=None) -> int:
         "request": "POST /v1/affordance, category hammer, k = 5 (default), weight-free backends",
         "configs": configs, **extra, "goals": goals,
         "process_vs_thread_at_2_clients": _ratio(by, 2),
+        # the default's throughput over a baseline's, same run, by client count
+        "default_vs": {kv: _vs(configs[0], c) for c in configs[1:] for kv in c["set"]},
     }
     write_results(args.name, res, markdown(res))
     print(markdown(res))
@@ -401,6 +408,13 @@ def _ratio(by: dict, clients: int):
     except KeyError:
         return None
     return round(p / max(t, 1e-9), 3)
+
+
+def _vs(head: dict, other: dict) -> dict:
+    """``{clients: head req/s / other req/s}`` over the client counts both ran."""
+    o = {x["clients"]: x["req_per_s"] for x in other["rows"]}
+    return {x["clients"]: round(x["req_per_s"] / max(o[x["clients"]], 1e-9), 3)
+            for x in head["rows"] if x["clients"] in o}
 
 
 def markdown(r) -> str:
@@ -427,6 +441,9 @@ def markdown(r) -> str:
     lines.append(line(f"mixed ({int(100 * m['share_malformed'])} % malformed)", m))
     if r.get("process_vs_thread_at_2_clients"):
         lines += ["", f"Processes / threads (2 workers, 2 clients): {r['process_vs_thread_at_2_clients']:.2f}x."]
+    for kv, ratio in r.get("default_vs", {}).items():
+        lines += ["", f"The default (process x2) over `{kv}`, by clients: "
+                  + ", ".join(f"{c}: {v:.2f}x" for c, v in ratio.items()) + "."]
     lines += ["", f"Malformed requests: {m['unexpected_status']} unexpected statuses, {m['error_bodies_not_json']} "
               "error bodies not JSON. Commits: "
               f"{k['over_deadline']} requests over the deadline.", "", "Goals:", ""]

@@ -251,16 +251,21 @@ class DefaultBackend:
         wout = np.empty((n_pts, 2), np.float64)
         r = st if cfg.refine and st > 1 else 0
         window = np.stack(np.meshgrid(np.arange(-r, r + 1), np.arange(-r, r + 1)), axis=-1).reshape(-1, 2)
+        peaks = [divmod(int(np.argmax(flat[vi, j])), g) for j in range(n_pts)]  # (yy, xx) on the coarse grid
+        if r:
+            # Full-resolution search in the (2 st + 1)^2 working px around each coarse peak; the windows of
+            # all the points described at once (the descriptors are per point, so this changes no value).
+            cands = [(np.array([xx * st, yy * st]) + window).astype(np.float32) for yy, xx in peaks]
+            allc = np.concatenate(cands)
+            dall = self._assemble([daisy_sparse(t_app, 0, cfg.appearance, allc),
+                                   daisy_sparse(t_shp, 0, cfg.shape, allc)] + t_frame.at(allc))
         for j in range(n_pts):
-            k = int(np.argmax(flat[vi, j]))
-            yy, xx = divmod(k, g)
+            yy, xx = peaks[j]
             if r:
-                # Full-resolution search in the (2 st + 1)^2 working px around the coarse peak.
-                cand = (np.array([xx * st, yy * st]) + window).astype(np.float32)
+                cand = cands[j]
                 inside = np.all((cand >= 0) & (cand <= s - 1), axis=1)
                 inside &= tp.valid[cand[:, 1].astype(int).clip(0, s - 1), cand[:, 0].astype(int).clip(0, s - 1)]
-                d = self._assemble([daisy_sparse(t_app, 0, cfg.appearance, cand),
-                                    daisy_sparse(t_shp, 0, cfg.shape, cand)] + t_frame.at(cand))
+                d = dall[j * len(window):(j + 1) * len(window)]
                 m = np.where(inside, d @ sdesc[vi, j], -np.inf).reshape(2 * r + 1, 2 * r + 1)
                 base = (xx * st - r, yy * st - r)
             else:

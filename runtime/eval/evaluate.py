@@ -256,6 +256,8 @@ def summarise(results: list[ImageResult], config: EvalConfig, warnings, query, d
         "memory_version": getattr(query.store, "version", None),
         "encoder_id": getattr(query.encoder, "id", ""),
         "backend_id": str(getattr(query.backend, "id", "")),
+        # the backend seen queries map with (QueryConfig.seen_vote), when it is another
+        "seen_backend_id": str(getattr(getattr(query, "seen_backend", query.backend), "id", "")),
         "n_images": len(results),
         "n_skipped": len(warnings),
         "methods": methods,

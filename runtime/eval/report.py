@@ -83,7 +83,9 @@ def markdown(res: dict, title: str = "Affordance evaluation") -> str:
         f"- data: `{res['data']}` ({res['n_images']} images evaluated, {res['n_skipped']} skipped)",
         f"- boxes: {'`' + res['boxes_file'] + '`' if res['boxes_file'] else 'from the ground-truth heat maps (dilated)'}",
         f"- store: `{res['store']}`, memory version {res.get('memory_version')}",
-        f"- encoder: `{res['encoder_id']}`; correspondence backend: `{res['backend_id']}`",
+        f"- encoder: `{res['encoder_id']}`; correspondence backend: `{res['backend_id']}`"
+        + (f" (seen queries: `{res['seen_backend_id']}`)" if res.get("seen_backend_id", res["backend_id"])
+           != res["backend_id"] else ""),
         f"- metrics (Robo-ABC Sec. 4.1.2): SR = share of points inside heat > {res['config']['gt_threshold']:g}; "
         "NSS = heat at the point / heat max; DTM = distance to the mask contour / image diagonal (0 inside; "
         "1.0 when the mask is empty)",
