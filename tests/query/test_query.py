@@ -296,3 +296,22 @@ def test_the_default_backend_for_a_seen_query_votes_on_the_whole_object():
     assert b.config == DefaultConfig(variant_vote="object", similarity_of="object") and b.id != DefaultBackend().id
     same = DefaultBackend(DefaultConfig(variant_vote="object", similarity_of="object"))
     assert seen_backend(same, "object") is same
+
+
+def test_repeated_queries_map_from_the_shared_source_cache_with_the_same_answers(fake_store):
+    from runtime.correspondence.default import DefaultBackend, DefaultConfig
+
+    img, box = scene_with(object_image(body=(195, 40, 40), size=(70, 44)), at=(40, 30))
+    cached = AffordanceQuery(fake_store.store, encoder=fake_store.encoder, backend=DefaultBackend())
+    plain = AffordanceQuery(fake_store.store, encoder=fake_store.encoder,
+                            backend=DefaultBackend(DefaultConfig(source_cache_mb=0)))
+    cache = cached.backend.source_cache
+    assert cached.seen_backend.source_cache is cache
+    for category in ("mug", "teapot", "mug", "teapot"):  # seen (object vote), unseen (5-point vote), again
+        a = cached.query(img, box=box, category=category, k=3)
+        b = plain.query(img, box=box, category=category, k=3)
+        assert a.point == b.point and a.backend_id == b.backend_id
+        assert [m.correspondence_similarity for m in a.memories] == [m.correspondence_similarity for m in b.memories]
+    # one entry per memory and vote, each computed once: the repeats were hits
+    assert cache.misses == len(cache) and cache.hits == cache.misses
+    assert len(plain.backend.source_cache) == 0
