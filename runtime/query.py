@@ -11,7 +11,8 @@ Robo-ABC at run time (Sec. 3.3 and the appendix, "Affordance Mapping"):
    the dense-correspondence backend and average the mapped points (a seen query
    with the weight-free backend's object vote, ``seen_vote``, not the paper's;
    a backend with ``map_many`` takes the k memories at once: DIFT computes the target's features
-   once and reads the memories' from its source-feature cache);
+   once and reads the memories' from its source-feature cache; the default
+   backend keeps each memory's descriptors in memory, ``source_cache_mb``);
 4. answer with one memory's averaged mapped point, in pixels of the full image:
    the memory whose correspondence similarity is highest (the paper,
    ``selection="similarity"``), or the mapped point that the other memories'
