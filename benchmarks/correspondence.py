@@ -75,28 +75,35 @@ def methods():
 
 
 def speed(n: int = 20, offset: int = 0) -> dict:
-    """ms per map: 8 variants vs 1 (the cost of the variants), and a second map
-    onto the same target (a query's k memories; the target's descriptors are kept)."""
+    """ms per map: 8 variants vs 1 (the cost of the variants), both on a new source and target; a
+    new source onto the last target (a query's 2nd..k-th memory, the first time it is retrieved: the
+    target's descriptors are kept); and the same source and target again (a repeated query: the
+    source's descriptors are kept too)."""
     load_before = os.getloadavg()[0]
     b8 = get_backend("default")
     b1 = get_backend("default", config=replace(DefaultConfig(), variants=("rot0",)))
-    t8, t1, tc = [], [], []
+    t8, t1, tc, tr = [], [], [], []
+    cats = ("mug", "pan", "knife", "hammer")
     for i in range(n):
-        src = render_object(("mug", "pan", "knife", "hammer")[i % 4], seed=offset + 9000 + i)
-        other = render_object(("mug", "pan", "knife", "hammer")[(i + 1) % 4], seed=offset + 9500 + i)
+        src = render_object(cats[i % 4], seed=offset + 9000 + i)
+        src2 = render_object(cats[(i + 2) % 4], seed=offset + 9250 + i)
+        other = render_object(cats[(i + 1) % 4], seed=offset + 9500 + i)
         pts = points_near(src.contact, 5, 4.0, seed=offset + i, shape=src.rgb.shape)
+        pts2 = points_near(src2.contact, 5, 4.0, seed=offset + 500 + i, shape=src2.rgb.shape)
+        tgt = np.ascontiguousarray(other.rgb[:, ::-1])
         for b, out in ((b1, t1), (b8, t8)):
-            tgt = np.ascontiguousarray(other.rgb[:, ::-1]) if b is b8 else other.rgb  # a new target each time
             t0 = time.perf_counter()
-            b.map_points(src.rgb, pts, tgt)
+            b.map_points(src.rgb, pts, tgt if b is b8 else other.rgb)  # a new target each time
             out.append(1000 * (time.perf_counter() - t0))
-        t0 = time.perf_counter()
-        b8.map_points(src.rgb, pts, np.ascontiguousarray(other.rgb[:, ::-1]))  # same target again
-        tc.append(1000 * (time.perf_counter() - t0))
+        for (s_rgb, s_pts), out in (((src2.rgb, pts2), tc), ((src.rgb, pts), tr)):
+            t0 = time.perf_counter()
+            b8.map_points(s_rgb, s_pts, tgt)  # the same target: another source, then the first one again
+            out.append(1000 * (time.perf_counter() - t0))
     return {
         "ms_per_map_8_variants_p50": pct(t8, 50),
         "ms_per_map_1_variant_p50": pct(t1, 50),
         "ms_per_map_8_variants_cached_target_p50": pct(tc, 50),
+        "ms_per_map_8_variants_repeat_p50": pct(tr, 50),
         "ratio_8_to_1_variants": pct(t8, 50) / pct(t1, 50),
         "load_average_1min": max(load_before, os.getloadavg()[0]),
     }
@@ -199,8 +206,10 @@ def main(argv=None) -> int:
         "",
         f"- 8 variants: p50 {sp['ms_per_map_8_variants_p50']:.1f} ms per map; 1 variant (rot0): "
         f"{sp['ms_per_map_1_variant_p50']:.1f} ms; ratio {sp['ratio_8_to_1_variants']:.2f}",
-        f"- 8 variants, target already described (a query's 2nd..k-th memory): "
-        f"{sp['ms_per_map_8_variants_cached_target_p50']:.1f} ms",
+        f"- 8 variants, target already described (a query's 2nd..k-th memory, the first time it is "
+        f"retrieved): {sp['ms_per_map_8_variants_cached_target_p50']:.1f} ms"
+        + (f"; source and target both described (a repeated query): {sp['ms_per_map_8_variants_repeat_p50']:.1f} ms"
+           if "ms_per_map_8_variants_repeat_p50" in sp else ""),
         f"- 1-min load average (higher of start and end of the timing): {sp['load_average_1min']:.1f} on {os.cpu_count()} CPUs "
         + ("(other jobs shared the machine; absolute times are inflated by it)"
            if sp["load_average_1min"] > (os.cpu_count() or 1) else "(no more load than the machine has CPUs)"),
