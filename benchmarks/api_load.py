@@ -6,8 +6,9 @@ Every server configuration runs in the same run, on the same store and requests:
 - ``process x2``: the default (one worker process per core on this 2-core machine);
 - ``thread x2``: the same pool with threads, for the choice between the two;
 - ``thread x1``: one query at a time, which is how the server ran before the pool (a lock);
-- ``process x2, query.workers=2``: each query maps its k memories on 2 threads (the query's own
-  default) instead of the server's 1;
+- ``process x2, query.workers=1``: each query maps its k memories on 1 thread instead of the
+  server's 2 (``serve.query_threads``; the server's default before 2026-12-25): the pool alone
+  runs queries side by side, so this row is the one that shows the pool's scaling;
 - ``process x2, correspondence.source_cache_mb=0``: the default backend computes each memory's
   descriptors on every query instead of keeping them (the baseline of that cache);
 - ``process x2, query.seen_vote=none``: the paper's 5-point vote for this seen category too (the
@@ -24,8 +25,11 @@ Then, on the default configuration:
 - ``/v1/health`` probed every 0.2 s during each 8-client row: its latency under load.
 
 Rows: ``{clients, req_per_s, p50_s, p95_s, max_s, n_503, n_5xx_other, ...}``. Goals (issue 16,
-2 cores): 2 clients >= 1.7x the 1-client throughput; at 8 clients ``max_s`` <= the deadline and
-every request not answered is a 503 with ``Retry-After``; ``n_5xx_other`` = 0.
+2 cores): 2 clients >= 1.7x the 1-client throughput, measured on the pool alone (the
+``query.workers=1`` row: with the default's 2 threads a lone query already uses both cores, so
+its 1-client row is no baseline of the pool), and the default no slower than that row at any
+client count (within 10 %: rows of 15 s on a shared machine); at 8 clients ``max_s`` <= the
+deadline and every request not answered is a 503 with ``Retry-After``; ``n_5xx_other`` = 0.
 
     python benchmarks/api_load.py                 # 15 s per row
     python benchmarks/api_load.py --quick         # 4 s per row
@@ -298,7 +302,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="4 s per row instead of 15")
     ap.add_argument("--seconds", type=float, default=None, help="duration of each row")
     ap.add_argument("--clients", default="1,2,4,8")
-    ap.add_argument("--configs", default="process:2,process:2:query.workers=2,process:2:correspondence.source_cache_mb=0,"
+    ap.add_argument("--configs", default="process:2,process:2:query.workers=1,process:2:correspondence.source_cache_mb=0,"
                     "process:2:query.seen_vote=none,thread:2,thread:1",
                     help="server configurations EXECUTOR:WORKERS[:STAGE.FIELD=VALUE...], the first is the headline")
     ap.add_argument("--commit-every-s", type=float, default=1.0)
@@ -371,9 +375,15 @@ def main(argv=None) -> int:
     by = {f"{c['executor']}:{c['workers']}": c for c in configs if not c["set"]}
     r1 = {r["clients"]: r for r in head["rows"]}
     top = r1[max(clients)]
+    # the pool's scaling, on the pool alone: the row whose queries use one thread each (the default's
+    # lone query already uses both cores); the headline when no such row ran
+    pool = next((c for c in configs if c["set"] == ["query.workers=1"]), head)
+    vs_pool = _vs(head, pool) if pool is not head else {}
     goals = {
-        "two_clients_vs_one": {"goal": ">= 1.7", "value": head["scaling_vs_1_client"].get(2),
-                               "met": (head["scaling_vs_1_client"].get(2) or 0) >= 1.7},
+        "two_clients_vs_one": {"goal": ">= 1.7", "value": pool["scaling_vs_1_client"].get(2),
+                               "config": _name(pool), "met": (pool["scaling_vs_1_client"].get(2) or 0) >= 1.7},
+        "default_vs_pool_every_clients": {"goal": ">= 0.9", "value": min(vs_pool.values()) if vs_pool else None,
+                                          "met": all(v >= 0.9 for v in vs_pool.values())},
         "max_s_at_8_within_deadline": {"goal": f"<= {deadline}", "value": top["max_s"], "met": top["max_s"] <= deadline},
         "overload_max_s_within_deadline": {"goal": f"<= {over_deadline}", "value": extra["overload"]["max_s"],
                                            "met": extra["overload"]["max_s"] <= over_deadline},
@@ -398,6 +408,10 @@ def main(argv=None) -> int:
     write_results(args.name, res, markdown(res))
     print(markdown(res))
     return 0 if goals["n_5xx_other"]["met"] else 1
+
+
+def _name(c: dict) -> str:
+    return f"{c['executor']} x{c['workers']}" + "".join(f", {kv}" for kv in c["set"])
 
 
 def _ratio(by: dict, clients: int):
@@ -433,8 +447,7 @@ def markdown(r) -> str:
 
     for c in r["configs"]:
         for x in c["rows"]:
-            name = f"{c['executor']} x{c['workers']}" + "".join(f", {kv}" for kv in c["set"])
-            lines.append(line(name, x, f"{c['scaling_vs_1_client'][x['clients']]:.2f}"))
+            lines.append(line(_name(c), x, f"{c['scaling_vs_1_client'][x['clients']]:.2f}"))
     o, m, k = r["overload"], r["mixed"], r["commits"]
     lines.append(line(f"overload (queue {o['max_queue']}, deadline {o['deadline_s']:g} s)", o))
     lines.append(line(f"commits ({k['commits']} while serving)", k))
@@ -449,7 +462,8 @@ def markdown(r) -> str:
               f"{k['over_deadline']} requests over the deadline.", "", "Goals:", ""]
     for name, g in r["goals"].items():
         lines.append(f"- {name}: {'met' if g['met'] else 'NOT met'}"
-                     + (f" ({g.get('value')}, goal {g.get('goal')})" if "value" in g else ""))
+                     + (f" ({g.get('value')}, goal {g.get('goal')}" + (f", {g['config']}" if g.get("config") else "")
+                        + ")" if "value" in g else ""))
     return "\n".join(lines) + "\n"
 
 

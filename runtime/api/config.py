@@ -20,9 +20,12 @@ class ApiConfig:
     # Threads of OpenCV / BLAS / torch inside each worker process; 0: cores / workers (at least 1), so that
     # N workers do not each spread over every core and fight (one query is a little slower, N run side by side)
     worker_threads: int = 0
-    # query.workers inside a server worker: threads one query maps its k memories with. 1: the pool runs
-    # queries side by side instead (2 clients 2.06x one client, against 1.28x with 2; benchmarks/api_load.py)
-    query_threads: int = 1
+    # query.workers inside a server worker: threads one query maps its k memories with (backends without
+    # map_many). 2: a lone query uses both cores of a 2-core box, and queries still run side by side in the
+    # pool: at 2af0951, 2 processes, 1 client 7.55 req/s against 4.01 with 1 thread, 2 clients 8.94 against
+    # 7.99, 8 clients 10.36 against 9.35 (benchmarks/api_load.py, the `query.workers=1` row). A robot asks
+    # one question at a time, so its latency halves; 1 gives the pool's scaling alone (2 clients 1.99x one)
+    query_threads: int = 2
     # Worker processes run this much nicer than the server process, whose event loop answers health
     # checks and 503s and keeps the deadlines while the workers compute
     worker_nice: int = 5

@@ -294,3 +294,21 @@ def _ready(port: int) -> bool:
         return httpx.get(f"http://127.0.0.1:{port}/v1/ready", timeout=5).status_code == 200
     except httpx.HTTPError:
         return False
+
+
+def test_server_queries_map_on_query_threads_unless_query_workers_is_set(store_dir):
+    """The server's default (``serve.query_threads``, 2) reaches each worker's query; ``--set query.workers``
+    and ``--set serve.query_threads`` both override it."""
+    from abc_memory.config import from_args
+    from robo_abc.cli import build_parser
+    from runtime.api.cli import serve_spec
+
+    def workers(*extra):
+        args = build_parser().parse_args(["serve", "--store", str(store_dir), *extra])
+        return serve_spec(args, from_args(args, "serve")).query_config.workers
+
+    assert ApiConfig().query_threads == 2
+    assert workers() == 2
+    assert workers("--set", "query.workers=1") == 1
+    assert workers("--set", "serve.query_threads=3") == 3
+    assert workers("--set", "serve.query_threads=3", "--set", "query.workers=1") == 1
